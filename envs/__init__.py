@@ -1,0 +1,1 @@
+"""Environment plugins, registered through the `fsdbench.envs` entry-point group."""

@@ -1,0 +1,349 @@
+"""fsdbench command line. Heavy modules (torch, pytorch_kinematics, ompl, gtsam) are imported inside
+the commands that need them so that `fsdbench --help` stays instant."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import typer
+
+from fsdbench.errors import UserError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Benchmark for Function-Space Diffusion for Motion Planning (FSD-MP) and baselines.")
+
+WorkdirOpt = typer.Option(None, "--workdir", help="Artifacts home (default: $FSDBENCH_HOME or ./runs)")
+
+
+def _console():
+    from rich.console import Console
+
+    return Console()
+
+
+def _set_workdir(workdir: Path | None) -> None:
+    if workdir is not None:
+        os.environ["FSDBENCH_HOME"] = str(workdir)
+
+
+def parse_vector(text: str, what: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
+    except ValueError:
+        raise UserError(f"{what} must be comma-separated numbers, got '{text}'") from None
+    if not vals:
+        raise UserError(f"{what} is empty")
+    return vals
+
+
+@app.command()
+def envs():
+    """List the registered environments."""
+    from rich.table import Table
+
+    from fsdbench.registry import env_names, get_env
+
+    table = Table(title="environments")
+    for col in ("environment", "robot", "dof", "obstacles train", "obstacles extra", "workspace limits"):
+        table.add_column(col)
+    for name in env_names():
+        env = get_env(name)
+        lo, hi = env.workspace
+        table.add_row(name, env.robot_name, str(env.robot.dof), str(len(env.fixed)),
+                      f"{len(env.fixed)} + {len(env.extra)}", f"{list(lo)} .. {list(hi)}")
+    _console().print(table)
+
+
+@app.command()
+def planners():
+    """List the registered planners."""
+    from rich.table import Table
+
+    from fsdbench.registry import get_planner_class, planner_names
+
+    table = Table(title="planners")
+    table.add_column("planner")
+    table.add_column("description")
+    for name in planner_names():
+        table.add_row(name, get_planner_class(name).description)
+    _console().print(table)
+
+
+@app.command()
+def show(env: str = typer.Option(..., "--env"), setting: str = typer.Option("extra", "--setting"),
+         q: str = typer.Option(None, "--q", help="robot configuration to draw (comma-separated)"),
+         out: Path = typer.Option(None, "--out", help="PNG file (default: <workdir>/figures/<env>-<setting>.png)")):
+    """Draw an environment (extra obstacles in red); for the Panda, the arm at --q."""
+    from fsdbench.env import check_setting
+    from fsdbench.evaluation.plots import environment_figure
+    from fsdbench.registry import get_env
+    from fsdbench.runtime import workdir
+
+    e = get_env(env)
+    check_setting(setting)
+    qv = None
+    if q is not None:
+        qv = e.robot.validate_q(parse_vector(q, "--q"))
+    elif e.robot.dof == 7:
+        qv = (e.robot.q_lower + e.robot.q_upper) / 2
+    out = out or workdir() / "figures" / f"{env}-{setting}.png"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig = environment_figure(e, setting, q=qv)
+    fig.savefig(out, dpi=120)
+    _console().print(f"wrote {out}")
+
+
+@app.command()
+def fk(robot: str = typer.Option("panda", "--robot"), q: str = typer.Option(..., "--q"),
+       as_json: bool = typer.Option(False, "--json", help="print JSON")):
+    """Forward kinematics: link origins and collision spheres in the world frame."""
+    from fsdbench.geometry.robots import make_robot
+    from fsdbench.runtime import torch_setup
+
+    torch = torch_setup()
+    r = make_robot(robot)
+    qv = r.validate_q(parse_vector(q, "--q"))
+    qt = torch.as_tensor(qv, dtype=torch.float64)
+    links = {k: [round(float(x), 6) for x in v] for k, v in r.links(qt).items()}
+    centres = r.spheres(qt).numpy()
+    spheres = [[round(float(x), 6) for x in c] + [float(rad)] for c, rad in zip(centres, r.sphere_radii, strict=True)]
+    if as_json:
+        typer.echo(json.dumps({"links": links, "spheres": spheres}))
+        return
+    from rich.table import Table
+
+    t = Table(title=f"{robot} FK")
+    t.add_column("frame")
+    t.add_column("origin (x, y, z)")
+    for k, v in links.items():
+        t.add_row(k, str(v))
+    _console().print(t)
+    _console().print(f"{len(spheres)} collision spheres")
+
+
+def load_trajectories(path: Path):
+    import numpy as np
+
+    if not path.exists():
+        raise UserError(f"file not found: {path}")
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except Exception as exc:
+        raise UserError(f"cannot read {path} as a .npy array ({type(exc).__name__}); "
+                        "expected a float array [B, N, dof] or [N, dof]") from None
+    if isinstance(arr, np.lib.npyio.NpzFile):
+        raise UserError(f"{path} is an .npz archive; expected a .npy array [B, N, dof]")
+    if not np.issubdtype(arr.dtype, np.floating) and not np.issubdtype(arr.dtype, np.integer):
+        raise UserError(f"{path} holds {arr.dtype} data; expected a float array [B, N, dof]")
+    return arr.astype(np.float64)
+
+
+@app.command()
+def check(traj: Path = typer.Argument(..., help="TRAJ.npy: float array [B, N, dof] or [N, dof]"),
+          env: str = typer.Option(..., "--env"), setting: str = typer.Option("train", "--setting"),
+          checker: str = typer.Option("exact", "--checker", help="exact | mpd"),
+          margin: float = typer.Option(0.0, "--margin", help="extra clearance (exact checker)"),
+          as_json: bool = typer.Option(False, "--json")):
+    """Check trajectories with the validity checker; print per trajectory whether and why it fails."""
+    from fsdbench.geometry.validity import ValidityChecker
+    from fsdbench.registry import get_env
+
+    e = get_env(env)
+    arr = load_trajectories(traj)
+    res = ValidityChecker(e, setting, checker=checker, margin=margin).check(arr)
+    if as_json:
+        typer.echo(json.dumps(res.to_json()))
+        return
+    from rich.table import Table
+
+    t = Table(title=f"{traj.name}: {int(res.valid.sum())}/{len(res.valid)} valid ({env}, {setting}, {checker})")
+    t.add_column("#")
+    t.add_column("valid")
+    t.add_column("reason")
+    t.add_column("checked configs")
+    for i, (v, r, n) in enumerate(zip(res.valid, res.reason, res.n_checked, strict=True)):
+        t.add_row(str(i), "yes" if v else "no", r, str(int(n)))
+    _console().print(t)
+
+
+@app.command()
+def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all'"),
+            profile: str = typer.Option("cpu", "--profile", help="smoke | cpu | paper"),
+            contexts: int = typer.Option(None, "--contexts", help="override the number of contexts"),
+            per_context: int = typer.Option(None, "--per-context", help="override trajectories per context"),
+            seed: int = typer.Option(None, "--seed"),
+            workers: int = typer.Option(1, "--workers", help="processes"),
+            shard: str = typer.Option(None, "--shard", help="i/n: build the i-th of n disjoint parts"),
+            stats: bool = typer.Option(False, "--stats", help="print statistics of the existing dataset"),
+            plot: Path = typer.Option(None, "--plot", help="draw the trajectories to this PNG"),
+            export: Path = typer.Option(None, "--export", help="write one portable .npz"),
+            workdir: Path = WorkdirOpt):
+    """Build (or resume) the expert dataset: RRTConnect paths refined by GPMP, validity-filtered."""
+    _set_workdir(workdir)
+    from fsdbench.config import DatasetConfig
+    from fsdbench.data import dataset as ds_mod
+    from fsdbench.registry import parse_env_list
+
+    console = _console()
+    for name in parse_env_list(env):
+        from fsdbench.registry import get_env
+
+        cfg = DatasetConfig.for_env(profile, get_env(name).robot_name, contexts=contexts,
+                                    per_context=per_context, seed=seed)
+        root = ds_mod.dataset_dir(name, cfg)
+        if not (stats or plot or export):
+            ds_mod.build(name, cfg, workers=workers, shard=shard, console=console)
+        if not (root / "dataset.json").exists():
+            raise UserError(f"no dataset at {root}; run `fsdbench dataset --env {name} --profile {profile}`")
+        data = ds_mod.load(root)
+        st = data.stats()
+        if stats or not (plot or export):
+            _print_stats(console, name, root, st)
+        if plot:
+            from fsdbench.evaluation.plots import environment_figure
+
+            plot.parent.mkdir(parents=True, exist_ok=True)
+            sel = data.trajs[:: max(1, len(data.trajs) // 200)]
+            environment_figure(data_env := get_env(name), "train", trajs=sel,
+                               title=f"{data_env.name}: {len(data.trajs)} trajectories").savefig(plot, dpi=120)
+            console.print(f"wrote {plot}")
+        if export:
+            ds_mod.export(data, export)
+            console.print(f"wrote {export} ({len(data.trajs)} trajectories)")
+
+
+def _print_stats(console, name, root, st):
+    from rich.table import Table
+
+    t = Table(title=f"dataset {root.name}")
+    t.add_column("quantity")
+    t.add_column("value")
+    for k in ("contexts", "generated", "kept", "rrt_failures", "gpmp_failures"):
+        t.add_row(k, str(st[k]))
+    t.add_row("kept fraction", f"{st['kept_fraction']:.1%}")
+    t.add_row("path length mean ± std", f"{st['path_length_mean']:.3f} ± {st['path_length_std']:.3f}")
+    t.add_row("path length min / max", f"{st['path_length_min']:.3f} / {st['path_length_max']:.3f}")
+    for k, v in st["timings_total_s"].items():
+        t.add_row(f"time {k} (sum over contexts)", f"{v:.1f} s")
+    t.add_row("size on disk", f"{st['bytes_on_disk'] / 1e6:.2f} MB")
+    console.print(t)
+
+
+@app.command()
+def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"),
+          env: str = typer.Option(None, "--env", help="environment(s), comma-separated; default: all with a dataset"),
+          profile: str = typer.Option("cpu", "--profile", help="smoke | cpu | paper"),
+          steps: int = typer.Option(None, "--steps", help="override the number of training steps"),
+          N: int = typer.Option(64, "--N", help="training resolution"),
+          eval_every: int = typer.Option(None, "--eval-every", help="learning-curve evaluation period (steps)"),
+          dataset_profile: str = typer.Option(None, "--dataset-profile", help="dataset profile (default: --profile)"),
+          seed: int = typer.Option(None, "--seed"),
+          workdir: Path = WorkdirOpt):
+    """Train a learned planner; re-running the same command resumes from the last checkpoint."""
+    _set_workdir(workdir)
+    from fsdbench.config import check_profile
+    from fsdbench.registry import env_names, get_env, get_planner_class
+
+    check_profile(profile)
+    cls = get_planner_class(method)
+    if not getattr(cls, "learned", False):
+        raise UserError(f"planner '{method}' has nothing to train")
+    if N < 3:
+        raise UserError(f"--N must be at least 3, got {N}")
+    console = _console()
+    if env is None:
+        from fsdbench.runtime import workdir as wd
+
+        names = [n for n in env_names() if any((wd() / "datasets").glob(f"{n}-{dataset_profile or profile}-*"))]
+        if not names:
+            raise UserError(f"no datasets found for profile {dataset_profile or profile}; "
+                            f"run `fsdbench dataset --env <env> --profile {dataset_profile or profile}` first")
+        console.print(f"training {method} on every environment with a dataset: {', '.join(names)}")
+    else:
+        names = [n.strip() for n in env.split(",")]
+        for n in names:
+            get_env(n)
+    for name in names:
+        path = cls.train(name, profile=profile, steps=steps, N=N, console=console, eval_every=eval_every,
+                         dataset_profile=dataset_profile, seed=seed)
+        console.print(f"checkpoint: {path}")
+
+
+@app.command()
+def plan(method: str = typer.Option(..., "--method"), env: str = typer.Option(..., "--env"),
+         setting: str = typer.Option("train", "--setting"),
+         start: str = typer.Option(None, "--start"), goal: str = typer.Option(None, "--goal"),
+         query: int = typer.Option(None, "--query", help="K-th query of the fixed evaluation set"),
+         N: int = typer.Option(64, "--N"), samples: int = typer.Option(100, "--samples"),
+         guide: bool = typer.Option(None, "--guide/--no-guide", help="default: guided in 'extra', prior in 'train'"),
+         seed: int = typer.Option(0, "--seed"),
+         out: Path = typer.Option(None, "--out", help="write the samples [samples, N, dof] to this .npy"),
+         workdir: Path = WorkdirOpt):
+    """Plan one query; print the valid count (validity checker) and the planning time."""
+    _set_workdir(workdir)
+    import time
+
+    import numpy as np
+
+    from fsdbench.env import check_setting
+    from fsdbench.geometry.validity import ValidityChecker
+    from fsdbench.planner import Problem
+    from fsdbench.registry import get_env, get_planner_class
+
+    e = get_env(env)
+    check_setting(setting)
+    cls = get_planner_class(method)
+    if samples < 1:
+        raise UserError("--samples must be at least 1")
+    if query is not None:
+        from fsdbench.evaluation import queries
+
+        s_all, g_all = queries.load(e, "eval", max(120, query + 1))
+        if not 0 <= query < len(s_all):
+            raise UserError(f"--query must be in 0..{len(s_all) - 1}")
+        q_s, q_g = s_all[query], g_all[query]
+    elif start is not None and goal is not None:
+        q_s, q_g = parse_vector(start, "--start"), parse_vector(goal, "--goal")
+    else:
+        raise UserError("give --start and --goal, or --query K")
+    problem = Problem(e, setting, np.array(q_s), np.array(q_g))
+    planner = cls(e, seed=seed)
+    planner.check_N(N)
+    guided = (setting == "extra") if guide is None else guide
+    if getattr(planner, "learned", False):
+        planner.load()
+    t0 = time.perf_counter()
+    trajs = planner.plan(problem, samples, N, guide=guided)
+    dt = time.perf_counter() - t0
+    res = ValidityChecker(e, setting).check(trajs)
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.save(out, trajs)
+    _console().print(f"{method} on {env}/{setting}, N={N}, {'guided' if guided else 'prior only'}: "
+                     f"{int(res.valid.sum())}/{samples} valid; planning time {dt:.3f} s"
+                     + (f"; wrote {out}" if out else ""))
+
+
+@app.command()
+def demo():
+    """The Quickstart job at its smallest profile (what `make demo` runs)."""
+    from fsdbench import demo as demo_mod
+
+    demo_mod.run(_console())
+
+
+def main():
+    """Entry point: user mistakes become one line on stderr and exit code 2, never a traceback.
+    Usage errors (unknown option, missing argument) are reported by Typer with exit code 2."""
+    try:
+        app()
+    except UserError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

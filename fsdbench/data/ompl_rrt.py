@@ -1,0 +1,106 @@
+"""OMPL RRTConnect with the project's validity checker.
+
+States are tested by `state_valid` (single configuration) and edges by a batched MotionValidator
+that checks every configuration along the edge at the checker's C-space step, all at once.
+
+Determinism: OMPL seeds every RNG instance from one process-wide generator that can only be seeded
+before the first RNG exists, so a caller that needs reproducible paths runs each context in a fresh
+process and calls `seed_ompl` first (see fsdbench.data.dataset). Termination is by a planner-loop
+iteration count (deterministic), with a wall-clock cap as a safety net.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def seed_ompl(seed: int) -> None:
+    from ompl import util as ou
+
+    ou.setLogLevel(ou.LOG_ERROR)
+    ou.RNG.setSeed(int(seed) % (2**31 - 1) + 1)
+
+
+@dataclass
+class RRTResult:
+    path: np.ndarray | None  # [m, dof] waypoints, or None when no exact solution was found
+    seconds: float
+    iterations: int
+    edge_checks: int
+
+
+class RRTConnectPlanner:
+    """One OMPL RRTConnect set-up for a joint-space box, reused across runs and queries."""
+
+    def __init__(self, q_lower: np.ndarray, q_upper: np.ndarray,
+                 state_valid: Callable[[np.ndarray], bool],
+                 edge_valid: Callable[[np.ndarray, np.ndarray], bool],
+                 planner_range: float = 0.0):
+        from ompl import base as ob
+        from ompl import geometric as og
+
+        self.dof = len(q_lower)
+        space = ob.RealVectorStateSpace(self.dof)
+        bounds = ob.RealVectorBounds(self.dof)
+        for i in range(self.dof):
+            bounds.setLow(i, float(q_lower[i]))
+            bounds.setHigh(i, float(q_upper[i]))
+        space.setBounds(bounds)
+        self._space = space
+        self.ss = og.SimpleSetup(space)
+        dof = self.dof
+
+        def is_valid(state) -> bool:
+            return bool(state_valid(np.fromiter((state[i] for i in range(dof)), float, dof)))
+
+        self.ss.setStateValidityChecker(is_valid)
+        si = self.ss.getSpaceInformation()
+        outer = self
+
+        class BatchedMotionValidator(ob.MotionValidator):
+            def checkMotion(self, s1, s2, *args):  # noqa: N802 (OMPL API name)
+                outer.edge_checks += 1
+                a = np.fromiter((s1[i] for i in range(dof)), float, dof)
+                b = np.fromiter((s2[i] for i in range(dof)), float, dof)
+                return bool(edge_valid(a, b))
+
+        self._mv = BatchedMotionValidator(si)
+        si.setMotionValidator(self._mv)
+        self.si = si
+        self.planner = og.RRTConnect(si)
+        if planner_range > 0:
+            self.planner.setRange(float(planner_range))
+        self.ss.setPlanner(self.planner)
+        self.edge_checks = 0
+
+    def solve(self, q_start: np.ndarray, q_goal: np.ndarray, max_iterations: int,
+              time_limit: float) -> RRTResult:
+        from ompl import base as ob
+
+        self.ss.clear()
+        start = self.si.allocState()
+        goal = self.si.allocState()
+        for i in range(self.dof):
+            start[i] = float(q_start[i])
+            goal[i] = float(q_goal[i])
+        self.ss.setStartAndGoalStates(start, goal)
+        count = [0]
+        t0 = time.perf_counter()
+        deadline = t0 + time_limit
+
+        def stop() -> bool:
+            count[0] += 1
+            return count[0] > max_iterations or time.perf_counter() > deadline
+
+        self.edge_checks = 0
+        self.ss.solve(ob.PlannerTerminationCondition(stop))
+        seconds = time.perf_counter() - t0
+        path = None
+        if self.ss.haveExactSolutionPath():
+            p = self.ss.getSolutionPath()
+            path = np.array([[p.getState(i)[j] for j in range(self.dof)] for i in range(p.getStateCount())])
+        return RRTResult(path, seconds, count[0], self.edge_checks)

@@ -1,0 +1,165 @@
+"""Function-space diffusion (FSD-MP, paper §IV; Algorithms 1-2) over zero-end trajectories.
+
+The diffusion state is the vector of the first K sine coefficients b of x̃ = x − (1−τ)q_s − τq_g
+(channel-normalised). It does not depend on N: the network sees x̃_t synthesised on whatever grid
+is asked for, and its output is analysed back to K coefficients. Consequences, by design:
+- endpoints are exact at every N (the synthesis has zero ends; the affine term restores q_s, q_g);
+- samples are band-limited to K modes, so the high-mode amplification of ε-prediction with a
+  fast-decaying spectrum (function-space-notes §5.1) cannot occur — modes above K carry neither
+  noise nor signal, and the network output's modes above K are discarded by the analysis.
+
+Targets (`target`): "x0" (predict x̃₀), "v" (per mode v = √α ε − √(1−α) x₀ with ε the whitened
+noise, i.e. x̂₀ = √α b_t/s_ξ... see `predict`), "eps" (the paper's ξ-MSE), "eps_white" (ξ whitened
+per mode). Every target yields x̂₀ and ξ̂ for the mode-wise DDIM step. The default is chosen by
+validation runs (README, "FSD-MP defaults").
+
+Network input: the noisy residual x̃_t, the straight line (1−τ)q_s + τq_g (so the network sees the
+absolute trajectory x̃_t + line, which is what obstacles depend on) and τ, all pointwise in τ.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from fsdbench import spectral
+from fsdbench.diffusion.schedules import cosine_alpha_bar, timestep_embedding
+from fsdbench.errors import UserError
+
+TARGETS = ("x0", "v", "eps", "eps_white")
+
+
+@dataclass(frozen=True)
+class FSDConfig:
+    modes: int = 32  # K
+    width: int = 64
+    layers: int = 4
+    projection: int = 128
+    time_embed: int = 64
+    basis: str = "dst"  # "dst" (FSD-MP) | "fft" (FNO ablation)
+    backbone: str = "operator"  # "operator" | "unet" (UNet ablation)
+    # Matérn noise C = σ²(−Δ + κ²)^(−α), σ² normalised so c_1 = 1; white=True is the ablation
+    alpha: float = 1.0
+    kappa: float = 3.14159
+    white: bool = False
+    drift: str = "constant"  # λ_k ≡ 1 (standard VP per mode) or "power"
+    gamma: float = 0.0
+    target: str = "x0"
+
+    def __post_init__(self):
+        if self.target not in TARGETS:
+            raise UserError(f"unknown target '{self.target}'; valid: {', '.join(TARGETS)}")
+        if self.basis not in ("dst", "fft"):
+            raise UserError(f"unknown basis '{self.basis}'; valid: dst, fft")
+
+    def prior(self) -> spectral.SpectralPrior:
+        return spectral.SpectralPrior(K=self.modes, kappa=self.kappa, alpha=self.alpha, drift=self.drift,
+                                      gamma=self.gamma, normalize=True, white=self.white)
+
+
+class FunctionSpaceDiffusion(nn.Module):
+    """Network + spectral prior + normalisation. Rebuilds from `init_args` (saved in checkpoints)."""
+
+    def __init__(self, dof: int, config: dict, q_lower: list[float], q_upper: list[float],
+                 scale: list[float] | None = None, train_N: int = 64):
+        super().__init__()
+        self.init_args = dict(dof=dof, config=dict(config), q_lower=list(q_lower), q_upper=list(q_upper),
+                              scale=None if scale is None else list(scale), train_N=train_N)
+        self.cfg = FSDConfig(**config)
+        self.dof, self.train_N = dof, train_N
+        self.prior = self.cfg.prior()
+        K = self.cfg.modes
+        if K > train_N - 2:
+            raise UserError(f"K={K} modes need a training grid of at least N={K + 2} (got {train_N})")
+        self.register_buffer("q_lo", torch.tensor(q_lower, dtype=torch.float32))
+        self.register_buffer("q_hi", torch.tensor(q_upper, dtype=torch.float32))
+        self.register_buffer("scale", torch.ones(dof) if scale is None else torch.tensor(scale, dtype=torch.float32))
+        self.register_buffer("xi_std", self.prior.sine_variances().sqrt().float())  # [K]
+        cond_dim = 2 * dof + self.cfg.time_embed
+        in_ch = 2 * dof  # x̃_t and the start-goal line (normalised)
+        if self.cfg.backbone == "unet":
+            from fsdbench.nn.unet import TemporalUNet
+
+            self.net = TemporalUNet(in_ch, dof, cond_dim, base=self.cfg.width)
+        else:
+            from fsdbench.nn.fno import SpectralOperator
+
+            self.net = SpectralOperator(in_ch, dof, cond_dim, width=self.cfg.width, layers=self.cfg.layers,
+                                        modes=K, projection=self.cfg.projection, basis=self.cfg.basis)
+
+    # -- normalisation ------------------------------------------------------------------------
+    @staticmethod
+    def fit_scale(coeffs: torch.Tensor, prior: spectral.SpectralPrior) -> torch.Tensor:
+        """Per-channel scale so the data carry the prior's energy: E Σ_k (b_k/s)² = Σ_k Var(ξ b_k)."""
+        energy = (coeffs.double() ** 2).sum(dim=1).mean(dim=0)  # [C]
+        return (energy / prior.sine_variances().sum()).sqrt().float().clamp_min(1e-6)
+
+    def to_coeffs(self, x: torch.Tensor, q_s: torch.Tensor, q_g: torch.Tensor) -> torch.Tensor:
+        """Trajectories [B, N, C] → normalised zero-end coefficients [B, K, C]."""
+        x_t = spectral.zero_end(x, q_s, q_g)
+        return spectral.dst_coeffs(x_t, self.cfg.modes) / self.scale
+
+    def to_trajectory(self, b: torch.Tensor, q_s: torch.Tensor, q_g: torch.Tensor, N: int) -> torch.Tensor:
+        """Normalised coefficients [B, K, C] → trajectories [B, N, C] with exact endpoints."""
+        return spectral.from_zero_end(spectral.dst_synth(b * self.scale, N), q_s, q_g)
+
+    def normalise_q(self, q):
+        return 2 * (q - self.q_lo) / (self.q_hi - self.q_lo).clamp_min(1e-6) - 1
+
+    def condition(self, q_s, q_g, t):
+        qs, qg = self.normalise_q(q_s), self.normalise_q(q_g)
+        return torch.cat([qs, qg, timestep_embedding(t, self.cfg.time_embed)], dim=-1)
+
+    # -- model evaluation ---------------------------------------------------------------------
+    def predict(self, b_t, t, q_s, q_g, N: int):
+        """(x̂₀, ξ̂) as normalised coefficients [B, K, C] from b_t at time t [B], evaluated on N points."""
+        ab = cosine_alpha_bar(t)
+        a_k = self.prior.alpha_k(ab)[..., None]  # [B, K, 1]
+        tau = spectral.grid(N, dtype=b_t.dtype)
+        x_in = spectral.dst_synth(b_t, N)
+        line = spectral.from_zero_end(torch.zeros_like(x_in), self.normalise_q(q_s), self.normalise_q(q_g), tau)
+        out = self.net(torch.cat([x_in, line], dim=-1), tau, self.condition(q_s, q_g, t))
+        # the output is a function; its zero-end part's first K modes are the prediction
+        out_b = spectral.dst_coeffs(out - _line(out, tau), self.cfg.modes)
+        sa, s1 = a_k.sqrt(), (1 - a_k).sqrt()
+        if self.cfg.target == "x0":
+            x0 = out_b
+            xi = (b_t - sa * x0) / s1
+        elif self.cfg.target == "v":
+            # in whitened units (divide by the noise std per mode): v = √α ε − √(1−α) x₀/σ_k
+            sd = self.xi_std[:, None]
+            x0 = sa * b_t - s1 * out_b * sd
+            xi = s1 * b_t + sa * out_b * sd
+        else:
+            xi = out_b * self.xi_std[:, None] if self.cfg.target == "eps_white" else out_b
+            x0 = (b_t - s1 * xi) / sa
+        return x0, xi
+
+    def loss(self, b0, q_s, q_g, generator=None):
+        """Algorithm 1 on a batch of normalised clean coefficients b0 [B, K, C]."""
+        B = b0.shape[0]
+        t = torch.rand(B, generator=generator)
+        xi = self.prior.sample_xi_coeffs(b0.shape, generator=generator)
+        a_k = self.prior.alpha_k(cosine_alpha_bar(t))[..., None]
+        b_t = a_k.sqrt() * b0 + (1 - a_k).sqrt() * xi
+        x0_hat, xi_hat = self.predict(b_t, t, q_s, q_g, self.train_N)
+        if self.cfg.target == "x0":
+            return ((x0_hat - b0) ** 2).mean()
+        if self.cfg.target == "v":
+            sd = self.xi_std[:, None]
+            v = (a_k.sqrt() * xi - (1 - a_k).sqrt() * b0) / sd
+            v_hat = (a_k.sqrt() * xi_hat - (1 - a_k).sqrt() * x0_hat) / sd
+            return ((v_hat - v) ** 2).mean()
+        if self.cfg.target == "eps_white":
+            return (((xi_hat - xi) / self.xi_std[:, None]) ** 2).mean()
+        return ((xi_hat - xi) ** 2).mean()  # ξ-MSE = ‖ξ_θ − ξ‖²_H up to a constant (Parseval)
+
+    def config_dict(self) -> dict:
+        return asdict(self.cfg)
+
+
+def _line(u, tau):
+    t = tau[None, :, None]
+    return (1 - t) * u[:, :1, :] + t * u[:, -1:, :]

@@ -1,0 +1,39 @@
+"""Cost guidance: a differentiable, resolution-invariant trajectory cost for guided sampling.
+
+J(x) = ∫₀¹ collision(x(τ)) dτ + w_s ∫₀¹ ‖ẋ(τ)‖² dτ, both as quadratures over the sampling grid (a
+mean over waypoints, not a sum), so the gradient does not grow with N (function-space-notes §6).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from fsdbench.env import Environment
+from fsdbench.geometry.validity import collision_cost
+
+
+@dataclass(frozen=True)
+class GuideConfig:
+    weight: float = 0.5  # step size on the clean estimate (normalised coefficient units)
+    clip: float = 1.0  # max norm of the preconditioned step per sample
+    start_fraction: float = 0.5  # guidance active over the last fraction of the DDIM steps
+    inner_steps: int = 3
+    extra_steps: int = 4  # noise-free guide-only steps at t = 0 after the chain (as MPD)
+    margin: float = 0.03  # clearance targeted by the collision hinge
+    smooth_weight: float = 0.0
+
+
+class TrajectoryCost:
+    def __init__(self, env: Environment, setting: str, margin: float, smooth_weight: float = 0.0):
+        self.env, self.setting, self.margin, self.smooth_weight = env, setting, margin, smooth_weight
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        """Cost per trajectory [B] for trajectories [B, N, dof] (differentiable)."""
+        c = collision_cost(self.env, self.setting, x, margin=self.margin).mean(dim=-1)
+        if self.smooth_weight:
+            N = x.shape[1]
+            vel = (x[:, 1:] - x[:, :-1]) * (N - 1)
+            c = c + self.smooth_weight * (vel ** 2).sum(-1).mean(-1)
+        return c

@@ -1,0 +1,53 @@
+"""Mode-wise DDIM for function-space diffusion (paper Algorithm 2), with C-preconditioned guidance."""
+
+from __future__ import annotations
+
+import torch
+
+from fsdbench.diffusion.guidance import GuideConfig, TrajectoryCost
+from fsdbench.diffusion.schedules import cosine_alpha_bar
+
+
+def _guide(model, b0, q_s, q_g, N: int, cost: TrajectoryCost, cfg: GuideConfig, steps: int):
+    """Move the clean estimate b0 down the cost gradient, preconditioned by F⁻¹C, clipped per sample."""
+    for _ in range(steps):
+        with torch.enable_grad():
+            b = b0.detach().requires_grad_(True)
+            J = cost(model.to_trajectory(b, q_s, q_g, N)).sum()
+            (g,) = torch.autograd.grad(J, b)
+        step = model.prior.precondition(-g, wrt="coeffs")
+        norm = step.flatten(1).norm(dim=1).clamp_min(1e-12)
+        step = step * (cfg.clip / norm).clamp(max=1.0)[:, None, None]
+        b0 = b0.detach() + cfg.weight * step
+    return b0
+
+
+@torch.no_grad()
+def ddim_sample(model, q_s: torch.Tensor, q_g: torch.Tensor, N: int, steps: int = 25, eta: float = 0.0,
+                cost: TrajectoryCost | None = None, guide: GuideConfig | None = None,
+                generator: torch.Generator | None = None) -> torch.Tensor:
+    """Samples [B, N, dof] for conditions q_s, q_g [B, dof]; endpoints exact.
+
+    Step t → s (per mode k): b_s = √α_k(s) b̂₀ + √(1−α_k(s)) (√(1−η²) ξ̂ + η z), z ~ N(0, F⁻¹C).
+    With guidance, b̂₀ takes `inner_steps` preconditioned gradient steps before the update when
+    t is in the last `start_fraction` of the chain, and `extra_steps` more at the end.
+    """
+    B, C = q_s.shape
+    K = model.cfg.modes
+    b = model.prior.sample_xi_coeffs((B, K, C), generator=generator)
+    ts = torch.linspace(1.0, 0.0, steps + 1)
+    guided_from = int(round(steps * (1 - guide.start_fraction))) if guide else steps + 1
+    b0 = b
+    for i in range(steps):
+        t, s = ts[i], ts[i + 1]
+        b0, xi = model.predict(b, t.expand(B), q_s, q_g, N)
+        if cost is not None and guide is not None and i >= guided_from:
+            b0 = _guide(model, b0, q_s, q_g, N, cost, guide, guide.inner_steps)
+        if i == steps - 1:
+            break
+        a_s = model.prior.alpha_k(cosine_alpha_bar(s))[..., None]
+        noise = eta * model.prior.sample_xi_coeffs(b.shape, generator=generator) if eta > 0 else 0.0
+        b = a_s.sqrt() * b0 + (1 - a_s).sqrt() * ((1 - eta ** 2) ** 0.5 * xi + noise)
+    if cost is not None and guide is not None and guide.extra_steps:
+        b0 = _guide(model, b0, q_s, q_g, N, cost, guide, guide.extra_steps)
+    return model.to_trajectory(b0, q_s, q_g, N)

@@ -1,0 +1,177 @@
+"""The one training loop shared by every learned planner (FSD-MP and variants, MPD, MPD-Spline).
+
+A method is an nn.Module with `loss(**batch, generator=...) -> scalar` and `init_args`. The loop
+owns AdamW, EMA, gradient clipping, a warm-up + cosine learning rate, periodic checkpoints, a
+held-out validation loss and an optional evaluation hook (learning curves).
+
+Resumability: the batch indices and all noise of step k come from a generator seeded by
+(seed, k), so a run resumed from a checkpoint makes exactly the steps an uninterrupted run makes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from fsdbench.diffusion.checkpoint import class_path, load_checkpoint, save_checkpoint
+from fsdbench.diffusion.ema import EMA
+from fsdbench.errors import UserError
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    profile: str = "cpu"
+    steps: int = 20_000
+    batch_size: int = 128
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    warmup: int = 200
+    min_lr_ratio: float = 0.05
+    grad_clip: float = 1.0
+    ema_decay: float = 0.999
+    ema_warmup: int = 200
+    checkpoint_every: int = 1000
+    val_every: int = 500
+    eval_every: int = 0  # evaluation hook period (0 = off)
+    seed: int = 0
+
+    @classmethod
+    def for_profile(cls, profile: str, **overrides) -> TrainConfig:
+        from fsdbench.config import apply_overrides, check_profile
+
+        check_profile(profile)
+        base = {
+            "smoke": dict(steps=60, batch_size=32, checkpoint_every=30, val_every=30, warmup=10, ema_warmup=10),
+            "cpu": dict(steps=20_000),
+            "paper": dict(steps=100_000),
+        }[profile]
+        cfg = cls(profile=profile, **base)
+        return apply_overrides(cfg, **overrides)
+
+
+def lr_at(cfg: TrainConfig, step: int) -> float:
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    p = min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
+    return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * p)))
+
+
+def _batch(data: dict, idx):
+    return {k: v[idx] for k, v in data.items()}
+
+
+def validation_loss(model, data: dict, seed: int, batch_size: int = 256, repeats: int = 4) -> float:
+    """Mean loss over the held-out set with fixed noise (comparable across checkpoints)."""
+    n = len(next(iter(data.values())))
+    if n == 0:
+        return float("nan")
+    total, count = 0.0, 0
+    model.eval()
+    with torch.no_grad():
+        for r in range(repeats):
+            g = torch.Generator().manual_seed(10_000_019 * (seed + 1) + r)
+            for i in range(0, n, batch_size):
+                b = _batch(data, slice(i, i + batch_size))
+                m = len(next(iter(b.values())))
+                total += float(model.loss(**b, generator=g)) * m
+                count += m
+    model.train()
+    return total / count
+
+
+def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Path, meta: dict,
+          console=None, progress: bool = True,
+          eval_hook: Callable[[int, torch.nn.Module], dict] | None = None) -> Path:
+    """Train (or resume) `model`; checkpoints go to run_dir/last.pt. Returns the checkpoint path."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = run_dir / "last.pt"
+    log_path = run_dir / "log.jsonl"
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    ema = EMA(model, cfg.ema_decay, cfg.ema_warmup)
+    step = 0
+    wall = 0.0
+    if ckpt_path.exists():
+        ck = load_checkpoint(ckpt_path)
+        if ck.get("model_class") != class_path(model) or ck.get("init_args") != model.init_args:
+            raise UserError(f"{ckpt_path} belongs to a different model configuration; "
+                            f"remove it or use another --workdir")
+        model.load_state_dict(ck["state_dict"])
+        ema.load_state_dict(ck["ema_state_dict"])
+        opt.load_state_dict(ck["optimizer"])
+        step, wall = ck["step"], ck.get("train_seconds", 0.0)
+    n = len(next(iter(train_data.values())))
+    if n == 0:
+        raise UserError("the training set is empty")
+
+    def checkpoint(val: float | None):
+        save_checkpoint(ckpt_path, {
+            "model_class": class_path(model), "init_args": model.init_args,
+            "state_dict": model.state_dict(), "ema_state_dict": ema.state_dict(),
+            "optimizer": opt.state_dict(), "step": step, "train_config": asdict(cfg),
+            "train_seconds": wall, "val_loss": val, **meta,
+        })
+
+    def log(rec: dict):
+        with open(log_path, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    columns = [TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+               TextColumn("loss {task.fields[loss]}"), TextColumn("val {task.fields[val]}"),
+               TextColumn("{task.fields[rate]} steps/s"), TimeElapsedColumn(), TimeRemainingColumn()]
+    model.train()
+    ema_loss, val = None, None
+    with Progress(*columns, console=console, disable=not progress) as bar:
+        task = bar.add_task(meta.get("name", "train"), total=cfg.steps, completed=step, loss="-", val="-", rate="-")
+        t_last, s_last = time.perf_counter(), step
+        while step < cfg.steps:
+            t0 = time.perf_counter()
+            g = torch.Generator().manual_seed(1_000_003 * (cfg.seed + 1) + step)
+            idx = torch.randint(0, n, (cfg.batch_size,), generator=g)
+            for group in opt.param_groups:
+                group["lr"] = lr_at(cfg, step)
+            loss = model.loss(**_batch(train_data, idx), generator=g)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            step += 1
+            ema.update(model, step)
+            wall += time.perf_counter() - t0
+            lv = float(loss)
+            ema_loss = lv if ema_loss is None else 0.98 * ema_loss + 0.02 * lv
+            rec = None
+            if step % cfg.val_every == 0 or step == cfg.steps:
+                val = validation_loss(ema.model, val_data, cfg.seed)
+                rec = {"step": step, "loss": ema_loss, "val_loss": val, "train_seconds": wall}
+            if eval_hook is not None and cfg.eval_every and (step % cfg.eval_every == 0 or step == cfg.steps):
+                rec = dict(rec or {"step": step, "loss": ema_loss, "train_seconds": wall})
+                rec.update(eval_hook(step, ema.model))
+            if rec:
+                log(rec)
+            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+                checkpoint(val)
+            now = time.perf_counter()
+            if now - t_last > 1.0 or step == cfg.steps:
+                bar.update(task, completed=step, loss=f"{ema_loss:.4f}",
+                           val="-" if val is None else f"{val:.4f}",
+                           rate=f"{(step - s_last) / (now - t_last):.1f}")
+                t_last, s_last = now, step
+    return ckpt_path
+
+
+def load_model(ckpt: dict, ema: bool = True):
+    """Rebuild a model from a checkpoint's class path and init arguments."""
+    from fsdbench.diffusion.checkpoint import build_from_path
+
+    model = build_from_path(ckpt["model_class"], ckpt["init_args"])
+    model.load_state_dict(ckpt["ema_state_dict"] if ema else ckpt["state_dict"])
+    model.eval()
+    return model

@@ -1,0 +1,109 @@
+"""Pictures: environments (2D obstacles, 3D obstacles with the Panda), trajectories over them."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fsdbench.env import Environment
+
+FIXED_COLOR = "0.55"
+EXTRA_COLOR = "tab:red"
+
+
+def _mpl():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def draw_obstacles_2d(ax, env: Environment, setting: str) -> None:
+    from matplotlib.patches import Circle, Rectangle
+
+    groups = [(env.fixed, FIXED_COLOR)] + ([(env.extra, EXTRA_COLOR)] if setting == "extra" else [])
+    for obst, color in groups:
+        for s in obst.spheres:
+            ax.add_patch(Circle(s.center, s.radius, color=color, zorder=1))
+        for b in obst.boxes:
+            lo = np.array(b.center) - np.array(b.half)
+            ax.add_patch(Rectangle(lo, *b.size, color=color, zorder=1))
+    (x0, y0), (x1, y1) = env.workspace
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+
+
+def _box_faces(center, size):
+    c, h = np.array(center), np.array(size) / 2
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h + c
+    faces = [[0, 1, 3, 2], [4, 5, 7, 6], [0, 1, 5, 4], [2, 3, 7, 6], [0, 2, 6, 4], [1, 3, 7, 5]]
+    return [corners[f] for f in faces]
+
+
+def draw_obstacles_3d(ax, env: Environment, setting: str) -> None:
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    u, v = np.mgrid[0:2 * np.pi:16j, 0:np.pi:10j]
+    groups = [(env.fixed, FIXED_COLOR)] + ([(env.extra, EXTRA_COLOR)] if setting == "extra" else [])
+    for obst, color in groups:
+        for s in obst.spheres:
+            x = s.center[0] + s.radius * np.cos(u) * np.sin(v)
+            y = s.center[1] + s.radius * np.sin(u) * np.sin(v)
+            z = s.center[2] + s.radius * np.cos(v)
+            ax.plot_surface(x, y, z, color=color, alpha=0.5, linewidth=0)
+        for b in obst.boxes:
+            ax.add_collection3d(Poly3DCollection(_box_faces(b.center, b.size), facecolor=color,
+                                                 alpha=0.35, edgecolor="0.3", linewidth=0.3))
+    lo, hi = env.workspace
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect([hi[i] - lo[i] for i in range(3)])
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_zlabel("z")
+
+
+def draw_panda(ax, env: Environment, q: np.ndarray, color="tab:blue", spheres=True) -> None:
+    import torch
+
+    from fsdbench.geometry.robots import PANDA_ALL_FRAMES
+
+    robot = env.robot
+    qt = torch.as_tensor(np.asarray(q, dtype=np.float32))
+    links = robot.links(qt)
+    chain = np.stack([links[n].numpy() for n in PANDA_ALL_FRAMES])
+    ax.plot(chain[:, 0], chain[:, 1], chain[:, 2], "-o", color=color, markersize=3, linewidth=2)
+    if spheres:
+        c = robot.spheres(qt).numpy()
+        ax.scatter(c[:, 0], c[:, 1], c[:, 2], s=(robot.sphere_radii * 400) ** 2 / 10, color=color, alpha=0.25)
+
+
+def environment_figure(env: Environment, setting: str, q=None, trajs=None, title=None):
+    """A figure of the environment; optional robot configuration (Panda) and trajectories."""
+    plt = _mpl()
+    if env.robot.workspace_dim == 2:
+        fig, ax = plt.subplots(figsize=(5, 5))
+        draw_obstacles_2d(ax, env, setting)
+        if trajs is not None:
+            for t in np.asarray(trajs).reshape(-1, *np.asarray(trajs).shape[-2:]):
+                ax.plot(t[:, 0], t[:, 1], lw=0.8, alpha=0.7)
+        if q is not None:
+            ax.plot(*np.asarray(q)[:2], "o", color="tab:blue")
+    else:
+        fig = plt.figure(figsize=(6, 6))
+        ax = fig.add_subplot(projection="3d")
+        draw_obstacles_3d(ax, env, setting)
+        if q is not None:
+            draw_panda(ax, env, q)
+        if trajs is not None:
+            import torch
+
+            for t in np.asarray(trajs).reshape(-1, *np.asarray(trajs).shape[-2:]):
+                ee = env.robot.links(torch.as_tensor(t, dtype=torch.float32))["ee_link"].numpy()
+                ax.plot(ee[:, 0], ee[:, 1], ee[:, 2], lw=0.8, alpha=0.7)
+    ax.set_title(title or f"{env.name} ({setting})")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,150 @@
+"""Obstacle primitives (spheres/discs and axis-aligned sharp boxes) and their exact signed distance.
+
+Box sizes are FULL edge lengths, as in the reference tables. Every obstacle of the four environments
+has identity orientation, so boxes are axis-aligned; the SDF is the exact (sharp-corner) box distance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Sphere:
+    center: tuple[float, ...]
+    radius: float
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class Box:
+    center: tuple[float, ...]
+    size: tuple[float, ...]  # full edge lengths
+    name: str = ""
+
+    @property
+    def half(self) -> tuple[float, ...]:
+        return tuple(s / 2 for s in self.size)
+
+
+@dataclass(frozen=True)
+class ObstacleSet:
+    """A set of spheres and boxes in a `dim`-dimensional workspace."""
+
+    dim: int
+    spheres: tuple[Sphere, ...] = ()
+    boxes: tuple[Box, ...] = ()
+    _cache: dict = field(default_factory=dict, compare=False, repr=False, hash=False)
+
+    def __post_init__(self):
+        for p in (*self.spheres, *self.boxes):
+            if len(p.center) != self.dim:
+                raise ValueError(f"obstacle {p} has a centre of dimension {len(p.center)}, expected {self.dim}")
+
+    def __len__(self) -> int:
+        return len(self.spheres) + len(self.boxes)
+
+    def union(self, other: ObstacleSet) -> ObstacleSet:
+        if other.dim != self.dim:
+            raise ValueError("cannot merge obstacle sets of different dimension")
+        return ObstacleSet(self.dim, self.spheres + other.spheres, self.boxes + other.boxes)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Obstacles as float64 arrays: sphere centres/radii, box centres/half-sizes."""
+        return {
+            "sphere_c": np.array([s.center for s in self.spheres], dtype=np.float64).reshape(-1, self.dim),
+            "sphere_r": np.array([s.radius for s in self.spheres], dtype=np.float64),
+            "box_c": np.array([b.center for b in self.boxes], dtype=np.float64).reshape(-1, self.dim),
+            "box_h": np.array([b.half for b in self.boxes], dtype=np.float64).reshape(-1, self.dim),
+        }
+
+    def tensors(self, dtype=None, device=None):
+        """The same arrays as torch tensors, cached per (dtype, device)."""
+        import torch
+
+        dtype = dtype or torch.float32
+        key = (dtype, str(device))
+        if key not in self._cache:
+            self._cache[key] = {k: torch.as_tensor(v, dtype=dtype, device=device) for k, v in self.arrays().items()}
+        return self._cache[key]
+
+    def sdf(self, points):
+        """Exact signed distance from points [..., dim] to the union of obstacles (min over obstacles).
+
+        Returns +inf where the set is empty. Differentiable almost everywhere.
+        """
+        return signed_distance(points, self.tensors(points.dtype, points.device))
+
+
+def signed_distance(points, obst: dict):
+    """Signed distance [...] from `points` [..., dim] to obstacles given as tensors (see ObstacleSet.tensors)."""
+    import torch
+
+    best = torch.full(points.shape[:-1], float("inf"), dtype=points.dtype, device=points.device)
+    if obst["sphere_r"].numel():
+        d = torch.linalg.vector_norm(points[..., None, :] - obst["sphere_c"], dim=-1) - obst["sphere_r"]
+        best = torch.minimum(best, d.amin(dim=-1))
+    if obst["box_h"].numel():
+        best = torch.minimum(best, box_sdf(points[..., None, :], obst["box_c"], obst["box_h"]).amin(dim=-1))
+    return best
+
+
+def box_sdf(points, center, half):
+    """Exact signed distance to axis-aligned sharp boxes: outside = Euclidean distance, inside = -depth."""
+    import torch
+
+    q = (points - center).abs() - half
+    outside = torch.linalg.vector_norm(q.clamp(min=0.0), dim=-1)
+    inside = q.amax(dim=-1).clamp(max=0.0)
+    return outside + inside
+
+
+class DistanceGrid:
+    """Exact sphere-vs-obstacle collision test accelerated by a tabulated SDF.
+
+    The SDF is 1-Lipschitz, so for a point p in a cell with centre c, |sdf(p) - sdf(c)| <= the cell's
+    half-diagonal h. A sphere of radius r is certainly clear when sdf(c) - h >= r and certainly
+    colliding when sdf(c) + h < r; only the thin band in between (and points outside the grid) is
+    evaluated analytically. The verdict is therefore identical to the analytic test.
+    """
+
+    def __init__(self, obstacles: ObstacleSet, lower, upper, cell: float, dtype=None):
+        import torch
+
+        self.obst64 = obstacles.tensors(torch.float64)
+        self.dtype = dtype or torch.float32
+        self.obst = obstacles.tensors(self.dtype)
+        lo = torch.as_tensor(lower, dtype=torch.float64)
+        hi = torch.as_tensor(upper, dtype=torch.float64)
+        self.shape = torch.ceil((hi - lo) / cell).long()
+        self.lo, self.cell = lo.to(self.dtype), float(cell)
+        self.half_diag = 0.5 * cell * float(len(self.shape)) ** 0.5 + 1e-5  # + float32 slack
+        axes = [lo[d] + (torch.arange(int(self.shape[d]), dtype=torch.float64) + 0.5) * cell
+                for d in range(len(self.shape))]
+        pts = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, len(self.shape))
+        vals = torch.cat([signed_distance(pts[i:i + 65536], self.obst64) for i in range(0, len(pts), 65536)])
+        self.values = vals.clamp(max=1e3).to(self.dtype)
+        strides = torch.ones(len(self.shape), dtype=torch.long)
+        for d in range(len(self.shape) - 2, -1, -1):
+            strides[d] = strides[d + 1] * self.shape[d + 1]
+        self.strides = strides
+
+    def collides(self, points, radii):
+        """Bool [..., S]: sphere (points [..., S, D], radii [S]) intersects an obstacle (sdf < r)."""
+        import torch
+
+        idx = torch.floor((points - self.lo) / self.cell).long()
+        inside = ((idx >= 0) & (idx < self.shape)).all(dim=-1)
+        flat = (idx.clamp(min=0) * self.strides).sum(dim=-1).clamp(max=len(self.values) - 1)
+        g = self.values[flat]
+        r = radii.to(points.dtype)
+        hit = (g + self.half_diag < r) & inside
+        unsure = ~inside | ((g - self.half_diag < r) & ~hit)
+        if unsure.any():
+            sel = unsure.nonzero(as_tuple=True)
+            p = points[sel]
+            rr = r.expand(unsure.shape)[sel]
+            hit[sel] = signed_distance(p, self.obst) < rr
+        return hit

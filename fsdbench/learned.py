@@ -1,0 +1,72 @@
+"""Shared machinery of learned planner plugins: model locations, checkpoint loading, training data."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from fsdbench.errors import CorruptArtifact, UserError
+from fsdbench.planner import Planner
+
+
+def model_dir(method: str, env_name: str, tag: str = "") -> Path:
+    from fsdbench.runtime import workdir
+
+    return workdir() / "models" / method / (env_name + (f"-{tag}" if tag else ""))
+
+
+def split_contexts(context: np.ndarray, val_fraction: float = 0.05, seed: int = 0) -> np.ndarray:
+    """Boolean mask of trajectories whose context is held out for validation (whole contexts)."""
+    ids = np.unique(context)
+    rng = np.random.default_rng(seed + 12345)
+    n_val = max(1, int(round(len(ids) * val_fraction))) if len(ids) > 1 else 0
+    val_ids = rng.choice(ids, size=n_val, replace=False) if n_val else np.array([], dtype=ids.dtype)
+    return np.isin(context, val_ids)
+
+
+class LearnedPlanner(Planner):
+    """A planner backed by a checkpoint under <workdir>/models/<name>/<env>[-tag]/last.pt."""
+
+    learned = True
+    model_tag: str = ""
+
+    def __init__(self, env, checkpoint: Path | None = None, **options):
+        super().__init__(env, **options)
+        self.checkpoint_path = checkpoint or model_dir(self.name, env.name, self.tag_for(options)) / "last.pt"
+        self._model = None
+        self._ckpt = None
+
+    @classmethod
+    def tag_for(cls, options: dict) -> str:
+        return cls.model_tag
+
+    @classmethod
+    def train_command(cls, env_name: str, **options) -> str:
+        return f"fsdbench train {cls.name} --env {env_name}"
+
+    def load(self):
+        if self._model is None:
+            from fsdbench.diffusion.checkpoint import load_checkpoint
+            from fsdbench.diffusion.training import load_model
+            from fsdbench.runtime import torch_setup
+
+            torch_setup()
+            if not self.checkpoint_path.exists():
+                raise UserError(f"no trained {self.name} model for {self.env.name} ({self.checkpoint_path}); "
+                                f"run `{self.train_command(self.env.name, **self.options)}`")
+            ck = load_checkpoint(self.checkpoint_path)
+            if ck.get("env") != self.env.name:
+                raise UserError(f"checkpoint {self.checkpoint_path} was trained on '{ck.get('env')}', "
+                                f"not '{self.env.name}'")
+            try:
+                self._model = load_model(ck)
+            except (KeyError, RuntimeError, TypeError) as exc:
+                raise CorruptArtifact(f"checkpoint {self.checkpoint_path} cannot rebuild its model: {exc}") from None
+            self._ckpt = ck
+        return self._model
+
+    @property
+    def checkpoint_info(self) -> dict:
+        self.load()
+        return {k: self._ckpt.get(k) for k in ("step", "dataset_id", "train_seconds", "val_loss")}

@@ -1,0 +1,72 @@
+"""Small layer modules: FiLM conditioning, DST and FFT spectral convolutions (channels-last)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from fsdbench import spectral
+
+
+class FiLM(nn.Module):
+    """γ, δ ∈ R^c from a conditioning vector (an MLP per layer, as in the paper §IV)."""
+
+    def __init__(self, cond_dim: int, channels: int, hidden: int = 128):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(cond_dim, hidden), nn.GELU(), nn.Linear(hidden, 2 * channels))
+        # start as the identity map (γ = 1, δ = 0) so conditioning is learned as a perturbation
+        nn.init.zeros_(self.net[-1].weight)
+        nn.init.zeros_(self.net[-1].bias)
+
+    def forward(self, u: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        gamma, delta = self.net(cond).chunk(2, dim=-1)
+        return u * (1 + gamma[:, None, :]) + delta[:, None, :]
+
+
+def endpoint_line(u: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+    """(1 − τ) u(0) + τ u(1), channel-wise, for u [B, N, c]."""
+    t = tau[None, :, None]
+    return (1 - t) * u[:, :1, :] + t * u[:, -1:, :]
+
+
+class DSTSpectralConv(nn.Module):
+    """S⁻¹(R · S u) with a real kernel R ∈ R^{K×c×c} on the first K sine modes.
+
+    Features with nonzero endpoints are zero-end projected before S and the line is added back
+    after S⁻¹ (paper §IV-C), so the layer is defined for any function and any N.
+    """
+
+    def __init__(self, channels: int, modes: int):
+        super().__init__()
+        self.modes = modes
+        scale = 1.0 / channels
+        self.weight = nn.Parameter(scale * torch.randn(modes, channels, channels))
+
+    def forward(self, u: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        N = u.shape[1]
+        K = min(self.modes, N - 2)  # modes above N−2 alias on an N-point grid
+        line = endpoint_line(u, tau)
+        b = spectral.dst_coeffs(u - line, K)  # [B, K, c]
+        b = torch.bmm(b.transpose(0, 1), self.weight[:K]).transpose(0, 1)  # per-mode c×c
+        return spectral.dst_synth(b, N) + line
+
+
+class FFTSpectralConv(nn.Module):
+    """FFT⁻¹(R · FFT u) with complex weights on the first K Fourier modes (periodic; the FNO ablation).
+
+    Uses the "forward" normalisation so coefficients are resolution-invariant."""
+
+    def __init__(self, channels: int, modes: int):
+        super().__init__()
+        self.modes = modes
+        scale = 1.0 / channels
+        self.weight = nn.Parameter(scale * torch.randn(modes, channels, channels, dtype=torch.cfloat))
+
+    def forward(self, u: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        N = u.shape[1]
+        K = min(self.modes, N // 2 + 1)
+        f = torch.fft.rfft(u, dim=1, norm="forward")[:, :K]  # [B, K, c]
+        f = torch.bmm(f.transpose(0, 1), self.weight[:K]).transpose(0, 1)
+        out = torch.zeros(u.shape[0], N // 2 + 1, u.shape[2], dtype=f.dtype)
+        out[:, :K] = f
+        return torch.fft.irfft(out, n=N, dim=1, norm="forward")

@@ -1,0 +1,51 @@
+"""Plugin registries for environments and planners, discovered through entry points.
+
+Groups `fsdbench.envs` (a callable returning an Environment) and `fsdbench.planners` (a Planner
+class). The core never imports a plugin by name: a third-party package adds one by declaring an
+entry point in its own metadata.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from importlib.metadata import entry_points
+
+from fsdbench.errors import UserError
+
+ENV_GROUP = "fsdbench.envs"
+PLANNER_GROUP = "fsdbench.planners"
+
+
+def _entry_points(group: str) -> dict:
+    return {ep.name: ep for ep in entry_points(group=group)}
+
+
+def env_names() -> list[str]:
+    return sorted(_entry_points(ENV_GROUP))
+
+
+def planner_names() -> list[str]:
+    return sorted(_entry_points(PLANNER_GROUP))
+
+
+@cache
+def get_env(name: str):
+    eps = _entry_points(ENV_GROUP)
+    if name not in eps:
+        raise UserError(f"unknown environment '{name}'; valid: {', '.join(sorted(eps)) or '(none installed)'}")
+    return eps[name].load()()
+
+
+def get_planner_class(name: str):
+    eps = _entry_points(PLANNER_GROUP)
+    if name not in eps:
+        raise UserError(f"unknown planner '{name}'; valid: {', '.join(sorted(eps)) or '(none installed)'}")
+    return eps[name].load()
+
+
+def parse_env_list(spec: str) -> list[str]:
+    """'all' or a comma-separated list of environment names, validated."""
+    names = env_names() if spec == "all" else [s.strip() for s in spec.split(",") if s.strip()]
+    for n in names:
+        get_env(n)
+    return names

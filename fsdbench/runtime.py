@@ -1,0 +1,80 @@
+"""Process-wide runtime set-up shared by every command that touches torch."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from functools import cache
+from pathlib import Path
+
+
+def tune_malloc() -> None:
+    """Keep glibc from returning large freed blocks to the OS after every op.
+
+    By default each tensor above the (dynamic) mmap threshold is a fresh mmap, so every op pays page
+    faults; measured here, a DST-FNO training step took 509 ms with the default and 54 ms with these
+    thresholds (the same as setting MALLOC_MMAP_THRESHOLD_/MALLOC_TRIM_THRESHOLD_ in the environment).
+    """
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3
+        libc.mallopt(m_mmap_threshold, 32 * 1024 * 1024)  # glibc caps it at 32 MiB
+        libc.mallopt(m_trim_threshold, 1024 * 1024 * 1024)
+    except OSError:
+        pass
+
+
+@cache
+def torch_setup():
+    """Import torch once with the settings this project relies on, and return the module."""
+    tune_malloc()
+    import torch
+
+    # Denormals slow CPU training by 2-10x on this platform (dependencies.md §7.1).
+    torch.set_flush_denormal(True)
+    threads = int(os.environ.get("FSDBENCH_THREADS", "0") or 0)
+    if threads > 0:
+        torch.set_num_threads(threads)
+    return torch
+
+
+def workdir() -> Path:
+    """The artifacts home: $FSDBENCH_HOME, else ./runs. Created on demand."""
+    root = Path(os.environ.get("FSDBENCH_HOME", "runs"))
+    return root
+
+
+@cache
+def git_commit() -> str:
+    """The fsdbench commit (with '+dirty' when the tree has uncommitted changes), or 'unknown'."""
+    here = Path(__file__).resolve().parent.parent
+    try:
+        sha = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "--short=12", "HEAD"],
+            capture_output=True, text=True, timeout=5, check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=5,
+        ).stdout.strip()
+        return sha + ("+dirty" if dirty else "")
+    except Exception:
+        return "unknown"
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages whose behaviour results depend on."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in ("fsdbench", "torch", "numpy", "ompl", "gtsam", "pytorch-kinematics", "python-fcl"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "absent"
+    return out

@@ -1,0 +1,1 @@
+"""Planner plugins, registered through the `fsdbench.planners` entry-point group."""

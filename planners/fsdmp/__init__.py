@@ -1,0 +1,118 @@
+"""FSD-MP: function-space diffusion with a DST-FNO (the paper's method), and its ablation variants.
+
+The variants differ from FSD-MP in exactly one swapped part:
+  fsdmp-fno    periodic FFT spectral layers instead of DST layers
+  fsdmp-white  identity (white) noise covariance instead of Matérn
+  fsdmp-unet   a temporal U-Net backbone instead of the DST-FNO
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, replace
+
+import numpy as np
+
+from fsdbench.diffusion.function_space import FSDConfig
+from fsdbench.diffusion.guidance import GuideConfig
+from fsdbench.learned import LearnedPlanner, model_dir, split_contexts
+from fsdbench.planner import Problem
+
+
+class FSDMPPlanner(LearnedPlanner):
+    name = "fsdmp"
+    description = "FSD-MP: function-space diffusion, DST-FNO, trained at N=64, sampled at any N"
+    model_overrides: dict = {}
+    #: sampling defaults (chosen on validation queries; README "FSD-MP defaults")
+    ddim_steps = 25
+    eta = 0.0
+
+    @classmethod
+    def model_config(cls, **overrides) -> FSDConfig:
+        return replace(FSDConfig(), **{**cls.model_overrides, **overrides})
+
+    def guide_config(self) -> GuideConfig:
+        return replace(GuideConfig(), **self.options.get("guide_overrides", {}))
+
+    def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
+        import torch
+
+        from fsdbench.diffusion.guidance import TrajectoryCost
+        from fsdbench.diffusion.sampling import ddim_sample
+
+        self.check_N(N)
+        model = self.load()
+        gen = torch.Generator().manual_seed(int(self.options.get("seed", 0)))
+        q_s = torch.as_tensor(problem.q_start, dtype=torch.float32).expand(n_samples, -1).contiguous()
+        q_g = torch.as_tensor(problem.q_goal, dtype=torch.float32).expand(n_samples, -1).contiguous()
+        gcfg = self.guide_config() if guide else None
+        cost = TrajectoryCost(self.env, problem.setting, gcfg.margin, gcfg.smooth_weight) if guide else None
+        out = ddim_sample(model, q_s, q_g, N, steps=int(self.options.get("steps", self.ddim_steps)),
+                          eta=float(self.options.get("eta", self.eta)), cost=cost, guide=gcfg, generator=gen)
+        out = out.double().numpy()
+        out[:, 0], out[:, -1] = problem.q_start, problem.q_goal  # float32 -> float64 round-off only
+        return out
+
+    @classmethod
+    def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = 64,
+              console=None, progress: bool = True, eval_every: int | None = None,
+              dataset_profile: str | None = None, seed: int | None = None, **model_overrides):
+        import torch
+
+        from fsdbench import spectral
+        from fsdbench.data import dataset as ds_mod
+        from fsdbench.diffusion.function_space import FunctionSpaceDiffusion
+        from fsdbench.diffusion.training import TrainConfig, train
+        from fsdbench.registry import get_env
+        from fsdbench.runtime import git_commit, package_versions, torch_setup
+
+        torch_setup()
+        env = get_env(env_name)
+        cfg = cls.model_config(**model_overrides)
+        tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed)
+        root = ds_mod.find(env_name, dataset_profile or profile)
+        data = ds_mod.load(root)
+        x = torch.as_tensor(data.at_resolution(N))
+        q_s = torch.as_tensor(data.start, dtype=torch.float32)
+        q_g = torch.as_tensor(data.goal, dtype=torch.float32)
+        prior = cfg.prior()
+        b_raw = spectral.dst_coeffs(spectral.zero_end(x, q_s, q_g), cfg.modes)
+        scale = FunctionSpaceDiffusion.fit_scale(b_raw, prior)
+        model = FunctionSpaceDiffusion(env.robot.dof, asdict(cfg), env.robot.q_lower.tolist(),
+                                       env.robot.q_upper.tolist(), scale.tolist(), train_N=N)
+        val_mask = torch.as_tensor(split_contexts(data.context, seed=tcfg.seed))
+        full = {"b0": b_raw / scale, "q_s": q_s, "q_g": q_g}
+        train_data = {k: v[~val_mask] for k, v in full.items()}
+        val_data = {k: v[val_mask] for k, v in full.items()}
+        meta = {"name": f"{cls.name} {env_name}", "env": env_name, "method": cls.name,
+                "dataset_id": data.id, "dataset_dir": str(root), "train_N": N, "commit": git_commit(),
+                "versions": package_versions(), "profile": profile}
+        hook = None
+        if tcfg.eval_every:
+            from fsdbench.evaluation.curves import validation_hook
+
+            hook = validation_hook(cls, env)
+        out_dir = model_dir(cls.name, env_name)
+        if console:
+            console.print(f"{cls.name} on {env_name}: {len(train_data['b0'])} train / {len(val_data['b0'])} val "
+                          f"trajectories from {root.name}; {sum(p.numel() for p in model.parameters()):,} "
+                          f"parameters; {tcfg.steps} steps -> {out_dir}")
+        return train(model, train_data, val_data, tcfg, out_dir, meta, console=console, progress=progress,
+                     eval_hook=hook)
+
+
+class FSDMPFNOPlanner(FSDMPPlanner):
+    name = "fsdmp-fno"
+    description = "Ablation: FSD-MP with periodic FFT spectral layers (standard FNO)"
+    model_overrides = {"basis": "fft"}
+
+
+class FSDMPWhitePlanner(FSDMPPlanner):
+    name = "fsdmp-white"
+    description = "Ablation: FSD-MP with white (identity-covariance) noise"
+    model_overrides = {"white": True}
+
+
+class FSDMPUNetPlanner(FSDMPPlanner):
+    name = "fsdmp-unet"
+    description = "Ablation: FSD-MP with a temporal U-Net backbone (resolution-dependent)"
+    model_overrides = {"backbone": "unet"}

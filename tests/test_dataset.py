@@ -1,0 +1,97 @@
+"""Expert datasets: validity of stored trajectories, resume, corruption, sharding, resampling."""
+
+import numpy as np
+import pytest
+
+from fsdbench.config import DatasetConfig
+from fsdbench.data import dataset as ds
+from fsdbench.data.resample import path_to_trajectory, resample
+from fsdbench.errors import CorruptArtifact, UserError
+from fsdbench.geometry.validity import ValidityChecker
+from fsdbench.registry import get_env
+
+
+def _check_dataset(name, root):
+    data = ds.load(root)
+    env = get_env(name)
+    assert len(data.trajs) > 0
+    assert data.trajs.shape[1:] == (64, env.dof)
+    res = ValidityChecker(env, "train").check(data.trajs.astype(np.float64))
+    assert res.valid.all(), res.reason
+    np.testing.assert_allclose(data.trajs[:, 0], data.start, atol=1e-6)
+    np.testing.assert_allclose(data.trajs[:, -1], data.goal, atol=1e-6)
+    return data
+
+
+def test_smoke_simple2d(smoke_simple2d):
+    _, root = smoke_simple2d
+    data = _check_dataset("simple2d", root)
+    st = data.stats()
+    assert st["generated"] == 36 and st["kept"] == len(data.trajs)
+
+
+def test_smoke_spheres3d(workdir):
+    cfg = DatasetConfig.for_env("smoke", "panda", contexts=2, per_context=2)
+    root = ds.build("spheres3d", cfg, workers=2, progress=False)
+    _check_dataset("spheres3d", root)
+
+
+def test_resume_and_corruption_give_identical_arrays(workdir, tmp_path, monkeypatch):
+    cfg = DatasetConfig.for_env("smoke", "pointmass", contexts=4, per_context=3)
+    root = ds.build("simple2d", cfg, workers=1, progress=False)
+    ref = ds.load(root)
+    # "interrupt": lose the last two contexts, truncate one that finished
+    (root / "contexts" / "ctx_00003.npz").unlink()
+    (root / "contexts" / "ctx_00002.npz").unlink()
+    p1 = root / "contexts" / "ctx_00001.npz"
+    p1.write_bytes(p1.read_bytes()[:100])
+    with pytest.raises(CorruptArtifact):
+        ds.load(root)
+    ds.build("simple2d", cfg, workers=2, progress=False)
+    again = ds.load(root)
+    np.testing.assert_array_equal(ref.trajs, again.trajs)
+    np.testing.assert_array_equal(ref.context, again.context)
+
+
+def test_shards_union_equals_unsharded(tmp_path, monkeypatch):
+    cfg = DatasetConfig.for_env("smoke", "pointmass", contexts=4, per_context=2)
+    monkeypatch.setenv("FSDBENCH_HOME", str(tmp_path / "a"))
+    full = ds.load(ds.build("simple2d", cfg, workers=2, progress=False))
+    monkeypatch.setenv("FSDBENCH_HOME", str(tmp_path / "b"))
+    ds.build("simple2d", cfg, shard="1/2", progress=False)
+    root = ds.build("simple2d", cfg, shard="2/2", progress=False)
+    merged = ds.load(root)
+    np.testing.assert_array_equal(full.trajs, merged.trajs)
+    np.testing.assert_array_equal(full.start, merged.start)
+
+
+@pytest.mark.parametrize("spec", ["0/2", "3/2", "a/b", "1-2"])
+def test_bad_shard(spec):
+    with pytest.raises(UserError):
+        ds.parse_shard(spec)
+
+
+def test_bad_contexts():
+    with pytest.raises(UserError):
+        DatasetConfig.for_env("cpu", "pointmass", contexts=0)
+
+
+def test_resample_endpoints_and_shared_tau():
+    rng = np.random.default_rng(0)
+    trajs = np.cumsum(rng.normal(size=(3, 64, 2)), axis=1)
+    for n in (3, 50, 127, 1024):
+        out = resample(trajs, n)
+        np.testing.assert_array_equal(out[:, 0], trajs[:, 0])
+        np.testing.assert_array_equal(out[:, -1], trajs[:, -1])
+    fine = resample(trajs, 127)  # tau_j = j/126 contains every tau of the 64-point grid (j even)
+    np.testing.assert_allclose(fine[:, ::2], trajs, atol=1e-10)
+
+
+def test_path_to_trajectory_keeps_endpoints():
+    pts = np.array([[0.0, 0.0], [0.5, 0.2], [0.5, 0.2], [1.0, 1.0]])
+    t = path_to_trajectory(pts, 64)
+    assert t.shape == (64, 2)
+    np.testing.assert_array_equal(t[0], pts[0])
+    np.testing.assert_array_equal(t[-1], pts[-1])
+    st = get_env("simple2d")
+    assert st.dof == 2

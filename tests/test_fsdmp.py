@@ -1,0 +1,149 @@
+"""FSD-MP: DST-FNO resolution behaviour, endpoints, band-limiting, training, resume, guidance."""
+
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+import torch
+
+from fsdbench import spectral
+from fsdbench.diffusion.function_space import FSDConfig, FunctionSpaceDiffusion
+from fsdbench.diffusion.guidance import GuideConfig, TrajectoryCost
+from fsdbench.diffusion.sampling import ddim_sample
+from fsdbench.errors import UserError
+from fsdbench.nn.fno import SpectralOperator
+from fsdbench.registry import get_env, get_planner_class
+
+SMALL = dict(modes=8, width=16, layers=2, projection=32, time_embed=16)
+
+
+def _model(**kw):
+    cfg = asdict(FSDConfig(**{**SMALL, **kw}))
+    return FunctionSpaceDiffusion(2, cfg, [-1.0, -1.0], [1.0, 1.0]).eval()
+
+
+@pytest.mark.parametrize("n_fine", [1009, 1024])
+def test_dst_fno_agrees_across_resolutions(n_fine):
+    """A band-limited input at N=64 and at a fine N gives outputs that agree at the shared tau.
+
+    Pointwise layers commute with sampling; the spectral layers see the same leading sine
+    coefficients at both resolutions up to the trapezoid error on the GELU-generated harmonics.
+    Shared points: every 16th at N=1009 (1008 = 16*63); j in {0, 21, 42, 63} at N=1024.
+    Tolerance 5e-3 relative to the output scale."""
+    torch.manual_seed(0)
+    net = SpectralOperator(2, 2, cond_dim=4, width=16, layers=3, modes=8).eval()
+    b = torch.randn(3, 6, 2) / torch.arange(1, 7)[None, :, None] ** 2
+    cond = torch.randn(3, 4)
+    outs = {}
+    for N in (64, n_fine):
+        with torch.no_grad():
+            outs[N] = net(spectral.dst_synth(b, N), spectral.grid(N), cond)
+    j = torch.arange(64)
+    shared = (j * (n_fine - 1)) % 63 == 0
+    a, c = outs[64][:, shared], outs[n_fine][:, (j[shared] * (n_fine - 1)) // 63]
+    assert shared.sum() >= 4
+    assert ((a - c).abs().max() / outs[64].abs().max()) < 5e-3
+
+
+def test_fft_variant_endpoints_free_dst_variant_zero_end():
+    torch.manual_seed(0)
+    m_dst, m_fft = _model(), _model(basis="fft")
+    b = torch.randn(4, 8, 2) * 0.1
+    t = torch.full((4,), 0.5)
+    q = torch.zeros(4, 2)
+    for m in (m_dst, m_fft):
+        tau = spectral.grid(64)
+        x_in = torch.cat([spectral.dst_synth(b, 64), torch.zeros(4, 64, 2)], -1)
+        out = m.net(x_in, tau, m.condition(q, q, t))
+        if m is m_fft:
+            assert out[:, [0, -1]].abs().max() > 1e-4  # the periodic basis does not force zero ends
+    # after reconstruction every FSD trajectory has exact endpoints, whatever the backbone
+    q_s, q_g = torch.tensor([[-0.5, 0.2]]), torch.tensor([[0.7, -0.3]])
+    for N in (3, 50, 64, 1024, 2000):
+        x = m_dst.to_trajectory(torch.randn(1, 8, 2), q_s, q_g, N)
+        assert torch.equal(x[:, 0], q_s) and torch.equal(x[:, -1], q_g)
+
+
+@pytest.mark.parametrize("N", [3, 50, 64, 1024, 2000])
+def test_sample_endpoints_exact(N):
+    torch.manual_seed(0)
+    m = _model()
+    q_s = torch.tensor([[-0.8, -0.7]]).expand(5, 2)
+    q_g = torch.tensor([[0.6, 0.9]]).expand(5, 2)
+    x = ddim_sample(m, q_s, q_g, N, steps=4)
+    assert x.shape == (5, N, 2)
+    assert torch.equal(x[:, 0], q_s) and torch.equal(x[:, -1], q_g)
+
+
+def test_high_mode_energy_bounded_by_data(smoke_simple2d, monkeypatch):
+    """Samples at N=1024 from the trained smoke model carry no more energy above mode K than the
+    training data (tolerance: data energy + 1e-6 in normalised units, per unit tau)."""
+    home, root = smoke_simple2d
+    monkeypatch.setenv("FSDBENCH_HOME", str(home))
+    cls = get_planner_class("fsdmp")
+    cls.train("simple2d", profile="smoke", steps=30, progress=False)
+    env = get_env("simple2d")
+    from fsdbench.data import dataset as ds
+    from fsdbench.planner import Problem
+
+    data = ds.load(root)
+    planner = cls(env)
+    K = planner.load().cfg.modes
+    x = planner.plan(Problem(env, "train", data.start[0], data.goal[0]), 20, 1024)
+
+    def high_energy(trajs, n_modes):
+        t = torch.as_tensor(trajs)
+        xt = spectral.zero_end(t, t[:, 0], t[:, -1])
+        b = spectral.dst_coeffs(xt, n_modes)
+        return float((b[:, K:] ** 2).sum(dim=(1, 2)).mean() / 2)
+
+    data_e = high_energy(data.trajs.astype(np.float64), 62)
+    sample_e = high_energy(x, 200)
+    assert sample_e <= data_e + 1e-6, (sample_e, data_e)
+
+
+def test_training_lowers_val_loss_and_resume_is_exact(smoke_simple2d, tmp_path, monkeypatch):
+    import json
+    import shutil
+
+    from fsdbench.diffusion.checkpoint import load_checkpoint
+
+    home, _ = smoke_simple2d
+    cls = get_planner_class("fsdmp")
+    runs = {}
+    for name, plan in (("full", [40]), ("resumed", [20, 40])):
+        w = tmp_path / name
+        shutil.copytree(home / "datasets", w / "datasets")
+        monkeypatch.setenv("FSDBENCH_HOME", str(w))
+        for steps in plan:
+            path = cls.train("simple2d", profile="smoke", steps=steps, progress=False, **SMALL)
+        runs[name] = load_checkpoint(path)
+    a, b = runs["full"]["state_dict"], runs["resumed"]["state_dict"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6)
+    log = [json.loads(line) for line in (tmp_path / "full/models/fsdmp/simple2d/log.jsonl").read_text().splitlines()]
+    assert log[-1]["val_loss"] < log[0]["val_loss"], log
+
+
+def test_guidance_lowers_collision_cost():
+    """On a hand-made problem (a straight start-goal line through a disc), guided samples of an
+    untrained model collide less than unguided ones from the same noise."""
+    torch.manual_seed(0)
+    env = get_env("simple2d")
+    m = _model()
+    q_s = torch.tensor([[-0.7, 0.3334]]).expand(16, 2).contiguous()
+    q_g = torch.tensor([[-0.1, 0.3334]]).expand(16, 2).contiguous()  # through disc 0 at (-0.434, 0.333)
+    cost = TrajectoryCost(env, "train", margin=0.03)
+    g = GuideConfig(weight=1.0, start_fraction=1.0, inner_steps=5, extra_steps=10)
+    plain = ddim_sample(m, q_s, q_g, 64, steps=5, generator=torch.Generator().manual_seed(1))
+    guided = ddim_sample(m, q_s, q_g, 64, steps=5, cost=cost, guide=g, generator=torch.Generator().manual_seed(1))
+    assert cost(guided).mean() < 0.5 * cost(plain).mean()
+
+
+def test_bad_model_settings():
+    with pytest.raises(UserError):
+        FSDConfig(alpha=0.5).prior()
+    with pytest.raises(UserError):
+        FunctionSpaceDiffusion(2, asdict(FSDConfig(modes=40)), [-1, -1], [1, 1], train_N=32)
+    with pytest.raises(UserError):
+        spectral.grid(2)

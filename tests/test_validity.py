@@ -1,0 +1,189 @@
+"""Trajectory validity: verdicts, reasons, resolution independence, the mpd mode and bad input."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+import pytest
+import torch
+
+from fsdbench.errors import UserError
+from fsdbench.geometry.fcl_checker import FCLChecker
+from fsdbench.geometry.validity import MPD_POINTS_PER_SEGMENT, ValidityChecker
+from fsdbench.registry import get_env
+
+RESOLUTIONS = (3, 64, 1024)
+
+DISC0 = np.array([-0.433785, 0.333464])  # a Dense2D disc (radius 0.125)
+PANDA_BASE = np.array([0.0, 0.3, 0.0, -1.5, 0.0, 1.8, 0.0])
+
+
+def _with_q1(q1: float) -> np.ndarray:
+    q = PANDA_BASE.copy()
+    q[0] = q1
+    return q
+
+
+# (environment, setting, start, goal, expected reason): straight lines between valid endpoints.
+LINES = {
+    "pm_through_disc": ("dense2d", "train", DISC0 - [0.0, 0.2], DISC0 + [0.0, 0.2], "obstacle"),
+    "pm_free": ("dense2d", "train", np.array([-0.95, -0.2]), np.array([-0.95, 0.2]), "valid"),
+    "pm_free_diagonal": ("dense2d", "train", np.array([-0.1, 0.3]), np.array([0.25, 0.35]), "valid"),
+    "panda_sweep_obstacle": ("spheres3d", "train", _with_q1(-2.0), _with_q1(-0.6), "obstacle"),
+    "panda_free": ("spheres3d", "train", _with_q1(-0.3), _with_q1(0.3), "valid"),
+}
+
+
+@cache
+def _checker(name, setting="train", checker="exact"):
+    return ValidityChecker(get_env(name), setting, checker=checker)
+
+
+@cache
+def _fcl(name, setting="train"):
+    return FCLChecker(get_env(name), setting)
+
+
+def _line(a, b, n):
+    return np.linspace(a, b, n)
+
+
+@pytest.mark.parametrize("case", sorted(LINES))
+def test_straight_line_verdict_at_every_resolution(case):
+    name, setting, a, b, expected = LINES[case]
+    fc = _fcl(name, setting)
+    assert fc.is_valid(a) and fc.is_valid(b), "endpoints must be valid for the test to mean something"
+    vc = _checker(name, setting)
+    for n in RESOLUTIONS:
+        res = vc.check(_line(a, b, n))
+        assert res.reason == [expected], f"N={n}"
+        assert res.valid.tolist() == [expected == "valid"]
+        assert (res.n_colliding[0] > 0) == (expected != "valid")
+        assert res.n_checked[0] >= n  # every waypoint is checked
+    # batched: all resolutions resampled to one N in a single call, plus the reversed path
+    trajs = np.stack([_line(a, b, 64), _line(b, a, 64)])
+    assert vc.check(trajs).reason == [expected, expected]
+    # the independent FCL checker on a dense sampling of the same segment agrees
+    dense = _line(a, b, 501)
+    assert all(fc.is_valid(q) for q in dense) == (expected == "valid")
+
+
+def test_check_spacing_is_at_most_check_step():
+    for name, a, b in (("dense2d", *LINES["pm_free"][2:4]), ("spheres3d", *LINES["panda_free"][2:4])):
+        vc = _checker(name)
+        robot = vc.robot
+        pts, idx = vc.densify(torch.tensor(_line(a, b, 7))[None])
+        steps = robot.step_distance(pts[1:] - pts[:-1])
+        assert (steps <= robot.check_step + 1e-12).all()
+        assert torch.equal(idx, torch.zeros(len(pts), dtype=idx.dtype))
+        np.testing.assert_allclose(pts[0].numpy(), a)
+        np.testing.assert_allclose(pts[-1].numpy(), b)
+        # resolution-independent count: the number of checks only depends on the path length
+        expected = int(np.ceil(robot.step_distance(torch.tensor(b - a)).item() / robot.check_step)) + 1
+        assert int(vc.check(_line(a, b, 2)).n_checked[0]) == expected
+
+
+def test_reasons_in_a_batch():
+    vc = _checker("dense2d")
+    free = _line(*LINES["pm_free"][2:4], 16)
+    hit = _line(*LINES["pm_through_disc"][2:4], 16)
+    out = free.copy()
+    out[5] = [1.2, 0.0]
+    res = vc.check(np.stack([free, hit, out]))
+    assert res.reason == ["valid", "obstacle", "limits"]
+    assert res.valid.tolist() == [True, False, False]
+    assert res.valid_fraction == pytest.approx(1 / 3)
+    assert res.to_json() == {"valid": [True, False, False], "reason": ["valid", "obstacle", "limits"]}
+
+
+def test_limits_reason():
+    # point mass: a waypoint outside [-1, 1]^2
+    vc = _checker("simple2d")
+    traj = np.array([[0.0, -0.95], [0.5, -0.95], [1.0 + 1e-3, -0.95]])
+    assert vc.check(traj).reason == ["limits"]
+    traj[-1, 0] = 1.0 + 0.5e-6  # within the round-off tolerance
+    assert vc.check(traj).reason != ["limits"]
+    # Panda: joint 4 above its upper limit -0.0698 at one waypoint
+    vc = _checker("spheres3d")
+    traj = _line(*LINES["panda_free"][2:4], 8)
+    traj[3, 3] = 0.0
+    assert vc.check(traj).reason == ["limits"]
+
+
+def test_workspace_reason_panda():
+    # almost upright arm (joint 4 just inside its limit): link 5-7 spheres rise above z = 1
+    q = np.array([0.0, 0.0, 0.0, -0.1, 0.0, 1.57, 0.0])
+    vc = _checker("spheres3d")
+    assert vc.within_limits(torch.tensor(q)).item()
+    ob, se, ws = (f.item() for f in vc.config_flags(torch.tensor(q[None])))
+    assert (ob, se, ws) == (False, False, True)
+    c = vc.robot.spheres(torch.tensor(q, dtype=torch.float32))
+    assert (c[:, 2] + torch.as_tensor(vc.robot.sphere_radii, dtype=torch.float32)).max() > 1.0
+    q2 = q.copy()
+    q2[0] = 0.2
+    assert vc.check(np.stack([q, q2])).reason == ["workspace"]
+    assert not _fcl("spheres3d").is_valid(q)
+
+
+def test_self_reason_panda():
+    env = get_env("warehouse")
+    q = env.robot.sample_uniform(1000, np.random.default_rng(0))
+    ob, se, ws = _fcl("warehouse").config_flags(q)
+    pick = np.flatnonzero(se & ~ob & ~ws)
+    assert len(pick)
+    qs = q[pick[0]]
+    assert _checker("warehouse").check(np.stack([qs, qs])).reason == ["self"]
+
+
+@pytest.mark.parametrize("case", ["pm_through_disc", "pm_free", "panda_free"])
+def test_mpd_checker_counts_five_points_per_segment(case):
+    name, setting, a, b, _ = LINES[case]
+    vc = _checker(name, setting, "mpd")
+    for n in RESOLUTIONS:
+        res = vc.check(_line(a, b, n))
+        assert res.n_checked.tolist() == [MPD_POINTS_PER_SEGMENT * (n - 1)]
+        assert res.reason[0] in ("valid", "obstacle", "self", "workspace")
+    res = vc.check(np.stack([_line(a, b, 64)] * 3))
+    assert res.n_checked.tolist() == [5 * 63] * 3
+    # the mpd mode treats the point mass as a point with a 0.01 margin: same verdict here
+    if name == "dense2d":
+        assert res.reason == [LINES[case][4]] * 3
+
+
+def test_mpd_checker_skips_waypoints():
+    # The only configuration in collision is the middle waypoint (0.13 from the disc centre, inside
+    # radius 0.125 + 0.01); the 5 interpolated points of each segment stay >= 0.163 away. The
+    # 5-point rule never checks waypoints, so it misses the collision; the exact checker does not.
+    up = np.array([0.0, 1.0])
+    traj = np.array([DISC0 + 0.33 * up, DISC0 + 0.13 * up, DISC0 + 0.33 * up])
+    assert _checker("dense2d", "train", "mpd").check(traj).reason == ["valid"]
+    exact = _checker("dense2d").check(traj)
+    assert exact.reason == ["obstacle"]
+    assert 2 * 40 + 1 <= exact.n_checked[0] <= 2 * 41 + 1  # 0.2 / 0.005 steps per segment, up to round-off
+
+
+def test_bad_input_raises():
+    vc = _checker("simple2d")
+    with pytest.raises(UserError):
+        vc.check(np.zeros((5, 3)))  # wrong dof
+    with pytest.raises(UserError):
+        vc.check(np.zeros((2, 5, 7)))
+    with pytest.raises(UserError):
+        vc.check(np.array([[0.0, 0.0], [np.nan, 0.1]]))
+    with pytest.raises(UserError):
+        vc.check(np.array([[0.0, 0.0], [np.inf, 0.1]]))
+    with pytest.raises(UserError):
+        vc.check(np.zeros((1, 2)))  # a single waypoint is not a path
+    with pytest.raises(UserError):
+        vc.check(np.zeros(2))
+    with pytest.raises(UserError):
+        _checker("spheres3d").check(np.zeros((4, 2)))
+    with pytest.raises(UserError):
+        ValidityChecker(get_env("simple2d"), checker="bogus")
+    with pytest.raises(UserError):
+        ValidityChecker(get_env("simple2d"), setting="bogus")
+    with pytest.raises(UserError):
+        get_env("simple2d").robot.validate_q(np.array([0.0, np.nan]))
+    with pytest.raises(UserError):
+        get_env("simple2d").robot.validate_q(np.zeros(3))
