@@ -103,9 +103,9 @@ def fk(robot: str = typer.Option("panda", "--robot"), q: str = typer.Option(...,
     from fsdbench.geometry.robots import make_robot
     from fsdbench.runtime import torch_setup
 
-    torch = torch_setup()
     r = make_robot(robot)
-    qv = r.validate_q(parse_vector(q, "--q"))
+    qv = r.validate_q(parse_vector(q, "--q"))  # validate before the torch import: bad input fails fast
+    torch = torch_setup()
     qt = torch.as_tensor(qv, dtype=torch.float64)
     links = {k: [round(float(x), 6) for x in v] for k, v in r.links(qt).items()}
     centres = r.spheres(qt).numpy()
@@ -148,11 +148,18 @@ def check(traj: Path = typer.Argument(..., help="TRAJ.npy: float array [B, N, do
           margin: float = typer.Option(0.0, "--margin", help="extra clearance (exact checker)"),
           as_json: bool = typer.Option(False, "--json")):
     """Check trajectories with the validity checker; print per trajectory whether and why it fails."""
+    import numpy as np
+
     from fsdbench.geometry.validity import ValidityChecker
     from fsdbench.registry import get_env
 
     e = get_env(env)
     arr = load_trajectories(traj)
+    if arr.ndim not in (2, 3) or arr.shape[-1] != e.robot.dof:
+        raise UserError(f"{traj.name}: expected shape [B, N, {e.robot.dof}] or [N, {e.robot.dof}] for {env}, "
+                        f"got {list(arr.shape)}")
+    if not np.all(np.isfinite(arr)):
+        raise UserError(f"{traj.name} contains NaN or infinite values")
     res = ValidityChecker(e, setting, checker=checker, margin=margin).check(arr)
     if as_json:
         typer.echo(json.dumps(res.to_json()))
@@ -325,6 +332,75 @@ def plan(method: str = typer.Option(..., "--method"), env: str = typer.Option(..
     _console().print(f"{method} on {env}/{setting}, N={N}, {'guided' if guided else 'prior only'}: "
                      f"{int(res.valid.sum())}/{samples} valid; planning time {dt:.3f} s"
                      + (f"; wrote {out}" if out else ""))
+
+
+def _store(store: Path | None):
+    from fsdbench.evaluation.store import ResultStore
+    from fsdbench.runtime import workdir as wd
+
+    return ResultStore(store or wd() / "store")
+
+
+@app.command("eval")
+def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
+             methods: str = typer.Option("all", "--methods", help="all | ablation | m1,m2"),
+             N: list[int] = typer.Option([64, 1024], "--N", help="resolutions (repeat or space-separated)"),
+             setting: str = typer.Option("both", "--setting", help="train | extra | both"),
+             queries: int = typer.Option(120, "--queries"), samples: int = typer.Option(100, "--samples"),
+             profile: str = typer.Option("cpu", "--profile"), seed: int = typer.Option(0, "--seed"),
+             shard: str = typer.Option(None, "--shard", help="i/n: the i-th of n disjoint parts of the queries"),
+             checker: str = typer.Option("exact", "--checker", help="exact | mpd"),
+             store: Path = typer.Option(None, "--store", help="results store (default <workdir>/store)"),
+             workdir: Path = WorkdirOpt):
+    """Evaluate planners on the fixed query sets; finished rows are skipped on re-runs."""
+    _set_workdir(workdir)
+    from fsdbench.config import check_profile
+    from fsdbench.data.dataset import parse_shard
+    from fsdbench.evaluation.runner import EvalSpec, parse_methods, run
+    from fsdbench.geometry.validity import CHECKERS
+    from fsdbench.registry import parse_env_list
+
+    check_profile(profile)
+    if setting not in ("train", "extra", "both"):
+        raise UserError(f"unknown setting '{setting}'; valid: train, extra, both")
+    if checker not in CHECKERS:
+        raise UserError(f"unknown checker '{checker}'; valid: {', '.join(CHECKERS)}")
+    if queries < 1 or samples < 1 or any(n < 3 for n in N):
+        raise UserError("--queries and --samples must be >= 1 and every --N >= 3")
+    spec = EvalSpec(parse_env_list(env), parse_methods(methods),
+                    ["train", "extra"] if setting == "both" else [setting], list(N), queries, samples, seed,
+                    parse_shard(shard), profile, checker)
+    console = _console()
+    st = _store(store)
+    out = run(spec, st, console=console)
+    for note in out["notes"]:
+        console.print(f"[yellow]note:[/] {note}")
+    n = st.consolidate(st.root / "rows.csv")
+    console.print(f"{out['written']} rows written, {out['skipped']} already present; store {st.root} ({n} rows)")
+
+
+@app.command()
+def table(which: str = typer.Option("all", "--which", help="benchmark | ablation | all"),
+          fmt: str = typer.Option("md", "--format", help="md | csv | latex"),
+          vs_paper: bool = typer.Option(False, "--vs-paper", help="paper figure and difference next to ours"),
+          out: Path = typer.Option(None, "--out"), store: Path = typer.Option(None, "--store"),
+          workdir: Path = WorkdirOpt):
+    """Table I (benchmark) and Table II (ablation) from the results store."""
+    _set_workdir(workdir)
+    if which not in ("benchmark", "ablation", "all"):
+        raise UserError(f"unknown table '{which}'; valid: benchmark, ablation, all")
+    if fmt not in ("md", "csv", "latex"):
+        raise UserError(f"unknown format '{fmt}'; valid: md, csv, latex")
+    from fsdbench.evaluation.tables import render
+
+    text = render(_store(store).rows(), which, fmt, vs_paper)
+    if out:
+        from fsdbench.data.storage import atomic_write_bytes
+
+        atomic_write_bytes(out, text.encode())
+        _console().print(f"wrote {out}")
+    else:
+        typer.echo(text)
 
 
 @app.command()

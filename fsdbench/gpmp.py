@@ -24,9 +24,19 @@ is refreshed whenever the state's q differs from the cached one (`_CollisionCach
 
 Parameters (`GPMPConfig.for_robot`) follow the reference's per-environment GPMP2 parameters
 (mpd-reference.md §7.2): point mass σ_gp = 1e-2, σ_start = σ_goal = 1e-5, σ_coll = 1e-5; Panda
-σ_gp = 1e-1, σ_start = σ_goal = 1e-3, σ_coll = 1e-4; the hinge margin ε is the dataset-generation
-cutoff c (0.02 point mass, 0.05 Panda; mpd-reference.md §2.1), added to each sphere radius as in
-the reference's collision fields (environments.md §9.1).
+σ_gp = 1e-1, σ_coll = 1e-4. One deviation: the Panda's start/goal sigma is 1e-5, not the
+reference's 1e-3, because with 1e-3 the collision hinges on the neighbouring states dragged the
+endpoints by up to 0.12 rad (measured), while 1e-5 holds them to ~2e-5. The hinge margin ε is the
+dataset-generation cutoff c (0.02 point mass, 0.05 Panda; mpd-reference.md §2.1), added to each
+sphere radius as in the reference's collision fields (environments.md §9.1); joint-limit sigmas
+(1e-5 / 1e-4, as σ_coll) and the self-collision clearance (0.01) are this module's choices.
+
+Optimiser: Levenberg–Marquardt with Marquardt (diagonal) damping and GTSAM's λ schedule and
+stopping rules, or Gauss–Newton, iterated from Python over GTSAM's linearisation and sparse
+elimination (see `_Problem.solve` for why not GTSAM's optimiser classes). Stopping: relative error
+decrease < 1e-3 or `max_iters` (100). The reference instead runs 500 damped Gauss–Newton steps of
+step size 0.1 to 1; on Simple2D, tolerance 1e-3 gave the same valid fraction as 1e-5 in about half
+the iterations.
 
 Time step: dt = duration/(n − 1) by default, so the n support points span exactly `duration`
 (5 s). MPD's data generation uses dt = duration/n (5/64 for n = 64, i.e. the 64 points span
@@ -64,14 +74,12 @@ class GPMPConfig:
     self_eps: float = 0.01  # required sphere-pair clearance
     sigma_limits: float = 1e-5
     limits_eps: float = 1e-3  # joint-limit hinge starts this far inside the limits
-    max_iters: int = 100
+    max_iters: int = 100  # LM/GN iterations (linearisations); rejected LM trials are not counted
     optimizer: str = "lm"  # 'lm' (Levenberg-Marquardt) or 'gn' (Gauss-Newton)
     relative_error_tol: float = 1e-3
     absolute_error_tol: float = 1e-5
     lambda_initial: float = 1e-5
     lambda_upper_bound: float = 1e12
-    diagonal_damping: bool = True  # LM damping λ·diag(H) (Marquardt) instead of λ·I
-    fixed_lambda_factor: bool = True  # GTSAM's λ·10 / λ/10 schedule; False: model-fidelity based
     snap_endpoints: bool = True  # write q_start / q_goal exactly into the returned positions
     # GP prior used to sample initialisations (sample_prior_initialisations)
     sigma_gp_init: float = 0.2
@@ -442,7 +450,7 @@ def _default_velocities(positions: np.ndarray, dt: float) -> np.ndarray:
 
 
 def optimize_many(env: Environment, setting: str, q_starts, q_goals, init_positions,
-                  config: GPMPConfig | None = None, init_velocities=None, joint: bool = True,
+                  config: GPMPConfig | None = None, init_velocities=None, joint: bool = False,
                   residuals: Residuals | None = None) -> GPMPResult:
     """Optimise B trajectories. init_positions [B, n, dof]; q_starts/q_goals [B, dof] or [dof].
 
@@ -475,7 +483,8 @@ def optimize_many(env: Environment, setting: str, q_starts, q_goals, init_positi
                           np.concatenate([p.iterations for p in parts]),
                           np.concatenate([p.initial_error for p in parts]),
                           np.concatenate([p.final_error for p in parts]),
-                          time.perf_counter() - t0, sum(p.linearizations for p in parts))
+                          time.perf_counter() - t0, sum(p.linearizations for p in parts),
+                          {"residual_seconds": sum(p.extra["residual_seconds"] for p in parts)})
 
     t0 = time.perf_counter()
     X0 = np.concatenate([init, vel], axis=-1)
@@ -522,6 +531,13 @@ class _Problem:
                 graph.add(cache.factor(k))
             self.owner.append((first, graph.size()))
         self.graph, self.cache = graph, cache
+        # constant part of diag(JᵀJ): GP factors and the start/goal priors; rows of the collision states
+        d = np.zeros((B, n, 2 * dof))
+        d[:, :-1] += (A1 * A1).sum(axis=0)
+        d[:, 1:] += (A2 * A2).sum(axis=0)
+        d[:, [0, -1]] += 1.0 / cfg.sigma_start_goal**2
+        self.const_diag = d.reshape(B * n, 2 * dof)
+        self.coll_rows = np.array([b * n + i for b in range(B) for i in range(1, n - 1)], dtype=np.int64)
 
     def values(self, X: np.ndarray):
         import gtsam
@@ -542,26 +558,66 @@ class _Problem:
         g = self.graph
         return np.array([sum(g.at(j).error(values) for j in range(f0, f1)) for f0, f1 in self.owner])
 
+    def hessian_diagonal(self) -> np.ndarray:
+        """diag(JᵀJ) per state [B·n, 2dof] of the whitened system at the cache's linearisation
+        point (the Marquardt damping of LM): constant GP and prior parts plus the collision rows."""
+        d = self.const_diag.copy()
+        wj = self.cache.jac / self.cache.sigmas[:, None]
+        d[self.coll_rows] += (wj * wj).sum(axis=1)
+        return d
+
     def solve(self, values):
+        """Levenberg–Marquardt (Marquardt damping λ·diag(JᵀJ), λ ×/÷ 10 per rejected/accepted
+        step, GTSAM's defaults and stopping rules) or Gauss–Newton, driven from Python.
+
+        GTSAM's own optimizers call every CustomFactor with a *copy* of their internal Values (the
+        Python binding cannot reference it), which costs O(n) per factor and O(n²) per iteration
+        (≈0.25 ms per factor at n = 1024). Linearising and evaluating the graph at a Python-owned
+        Values avoids the copy; GTSAM still does the linearisation, the sparse elimination and the
+        retraction."""
         import gtsam
 
         cfg = self.cfg
-        if cfg.optimizer == "lm":
-            params = gtsam.LevenbergMarquardtParams()
-            params.setlambdaInitial(cfg.lambda_initial)
-            params.setlambdaUpperBound(cfg.lambda_upper_bound)
-            params.setDiagonalDamping(cfg.diagonal_damping)
-            params.setUseFixedLambdaFactor(cfg.fixed_lambda_factor)
-            opt_cls = gtsam.LevenbergMarquardtOptimizer
-        else:
-            params = gtsam.GaussNewtonParams()
-            opt_cls = gtsam.GaussNewtonOptimizer
-        params.setMaxIterations(int(cfg.max_iters))
-        params.setRelativeErrorTol(cfg.relative_error_tol)
-        params.setAbsoluteErrorTol(cfg.absolute_error_tol)
-        optimizer = opt_cls(self.graph, values, params)
-        result = optimizer.optimize()
-        return result, int(optimizer.iterations())
+        graph = self.graph
+        lm = cfg.optimizer == "lm"
+        err = graph.error(values)
+        lam = cfg.lambda_initial
+        keys = [k for keys in self.chains for k in keys]
+        width = 2 * self.dof
+        zeros = np.zeros(width)
+        unit = gtsam.noiseModel.Unit.Create(width)
+        iterations = 0
+        self.solves = 0
+        while iterations < cfg.max_iters:
+            lin = graph.linearize(values)  # leaves the collision cache at `values`
+            if lm:
+                diag = np.clip(self.hessian_diagonal(), 1e-6, 1e32)
+            iterations += 1
+            while True:
+                if lm:
+                    damped = lin.clone()
+                    sq = np.sqrt(lam * diag)
+                    for k, row in zip(keys, sq, strict=True):
+                        damped.add(k, np.diag(row), zeros, unit)
+                    delta = damped.optimize()
+                else:
+                    delta = lin.optimize()
+                self.solves += 1
+                new = values.retract(delta)
+                new_err = graph.error(new)
+                if new_err <= err:
+                    lam = lam / 10.0
+                    break
+                if not lm:
+                    return values, iterations  # Gauss-Newton step increased the error: stop
+                lam *= 10.0
+                if lam > cfg.lambda_upper_bound:
+                    return values, iterations  # no decrease at any damping: converged
+            decrease = err - new_err
+            values, err = new, new_err
+            if decrease <= cfg.absolute_error_tol or decrease <= cfg.relative_error_tol * (err + decrease):
+                break
+        return values, iterations
 
 
 def optimize(env: Environment, setting: str, q_start, q_goal, init_positions: np.ndarray,

@@ -33,14 +33,21 @@ def get_env(name: str):
     eps = _entry_points(ENV_GROUP)
     if name not in eps:
         raise UserError(f"unknown environment '{name}'; valid: {', '.join(sorted(eps)) or '(none installed)'}")
-    return eps[name].load()()
+    return _load(eps[name])()
+
+
+def _load(ep):
+    try:
+        return ep.load()
+    except Exception as exc:  # a broken third-party plugin must not crash the CLI with a traceback
+        raise UserError(f"plugin '{ep.name}' ({ep.value}) failed to load: {type(exc).__name__}: {exc}") from None
 
 
 def get_planner_class(name: str):
     eps = _entry_points(PLANNER_GROUP)
     if name not in eps:
         raise UserError(f"unknown planner '{name}'; valid: {', '.join(sorted(eps)) or '(none installed)'}")
-    return eps[name].load()
+    return _load(eps[name])
 
 
 def parse_env_list(spec: str) -> list[str]:

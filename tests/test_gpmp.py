@@ -20,8 +20,8 @@ def test_gp_prior_factor_matches_closed_form():
     constant-velocity Φ and Q written out by hand."""
     dof, dt, sigma = 3, 0.3, 0.7
     Qc = sigma**2 * np.eye(dof)
-    I, Z = np.eye(dof), np.zeros((dof, dof))
-    Phi = np.block([[I, dt * I], [Z, I]])
+    eye, zero = np.eye(dof), np.zeros((dof, dof))
+    Phi = np.block([[eye, dt * eye], [zero, eye]])
     Q = np.block([[dt**3 / 3 * Qc, dt**2 / 2 * Qc], [dt**2 / 2 * Qc, dt * Qc]])
     rng = np.random.default_rng(0)
     x_i, x_j = rng.normal(size=2 * dof), rng.normal(size=2 * dof)
@@ -40,7 +40,7 @@ def test_gp_prior_factor_matches_closed_form():
     np.testing.assert_allclose(Q2, Q)
     np.testing.assert_allclose(R.T @ R, np.linalg.inv(Q), rtol=1e-9)
     np.testing.assert_allclose(np.tril(R, -1), 0.0)
-    np.testing.assert_allclose(R.T @ R, np.kron([[12 / dt**3, -6 / dt**2], [-6 / dt**2, 4 / dt]], I) / sigma**2,
+    np.testing.assert_allclose(R.T @ R, np.kron([[12 / dt**3, -6 / dt**2], [-6 / dt**2, 4 / dt]], eye) / sigma**2,
                                rtol=1e-9)
     # exact away from its (zero) linearisation point too
     x_i2, x_j2 = 10 * rng.normal(size=2 * dof), 10 * rng.normal(size=2 * dof)

@@ -1,0 +1,108 @@
+"""`fsdbench eval`: every (env, method, setting, N) over the fixed query set, into the results store."""
+
+from __future__ import annotations
+
+import platform
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from fsdbench.errors import UserError
+
+
+@dataclass
+class EvalSpec:
+    envs: list[str]
+    methods: list[str]
+    settings: list[str]
+    Ns: list[int]
+    queries: int = 120
+    samples: int = 100
+    seed: int = 0
+    shard: tuple[int, int] = (1, 1)
+    profile: str = "cpu"
+    checker: str = "exact"
+
+
+def parse_methods(spec: str) -> list[str]:
+    from fsdbench.registry import get_planner_class, planner_names
+
+    if spec == "all":
+        return [m for m in planner_names() if m != "linear" and not m.startswith("fsdmp-")]
+    if spec == "ablation":
+        return [m for m in planner_names() if m == "fsdmp" or m.startswith("fsdmp-")]
+    names = [m.strip() for m in spec.split(",") if m.strip()]
+    for m in names:
+        get_planner_class(m)
+    return names
+
+
+def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
+    """Evaluate; returns counts of rows written / skipped and the notes (skips, missing models)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+        TimeRemainingColumn
+
+    from fsdbench.evaluation import queries as qmod
+    from fsdbench.evaluation.metrics import query_metrics
+    from fsdbench.geometry.validity import ValidityChecker
+    from fsdbench.planner import Problem
+    from fsdbench.registry import get_env, get_planner_class
+    from fsdbench.runtime import git_commit, torch_setup
+
+    torch_setup()
+    notes, written, skipped = [], 0, 0
+    i_shard, n_shard = spec.shard
+    commit, host = git_commit(), platform.node()
+    columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("valid {task.fields[valid]}"), TimeElapsedColumn(), TimeRemainingColumn()]
+    with Progress(*columns, console=console, disable=not progress) as bar:
+        for env_name in spec.envs:
+            env = get_env(env_name)
+            starts, goals = qmod.load(env, "eval", spec.queries)
+            mine = [q for q in range(spec.queries) if q % n_shard == i_shard - 1]
+            for method in spec.methods:
+                cls = get_planner_class(method)
+                planner = cls(env, seed=spec.seed)
+                for setting in spec.settings:
+                    checker = ValidityChecker(env, setting, checker=spec.checker)
+                    for N in spec.Ns:
+                        label = f"{env_name} {method} {setting} N={N}"
+                        if not planner.supports(N):
+                            notes.append(f"{label}: skipped ({method} does not support N={N}; table shows --)")
+                            continue
+                        todo = [q for q in mine if not store.has(env_name, setting, method, N, q)]
+                        skipped += len(mine) - len(todo)
+                        if not todo:
+                            continue
+                        if getattr(planner, "learned", False):
+                            try:
+                                planner.load() if not hasattr(planner, "load_for") else planner.load_for(N)
+                            except UserError as exc:
+                                notes.append(f"{label}: {exc}")
+                                continue
+                            info = getattr(planner, "checkpoint_info", {}) or {}
+                        else:
+                            info = {}
+                        task = bar.add_task(label, total=len(todo), valid="-")
+                        vals = []
+                        for q in todo:
+                            problem = Problem(env, setting, starts[q], goals[q])
+                            guide = setting == "extra"
+                            t0 = time.perf_counter()
+                            trajs = planner.plan(problem, spec.samples, N, guide=guide)
+                            plan_s = time.perf_counter() - t0
+                            t1 = time.perf_counter()
+                            res = checker.check(trajs)
+                            check_s = time.perf_counter() - t1
+                            row = {"env": env_name, "setting": setting, "method": method, "N": N, "query": q,
+                                   **query_metrics(np.asarray(trajs, dtype=np.float64), res),
+                                   "guided": guide, "plan_seconds": plan_s, "check_seconds": check_s,
+                                   "checker": spec.checker, "seed": spec.seed, "profile": spec.profile,
+                                   "commit": commit, "host": host, "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                                   "checkpoint_step": info.get("step"), "dataset_id": info.get("dataset_id")}
+                            store.write(row)
+                            written += 1
+                            vals.append(row["valid"])
+                            bar.update(task, advance=1, valid=f"{np.mean(vals):.1%}")
+    return {"written": written, "skipped": skipped, "notes": notes}

@@ -1,0 +1,49 @@
+"""Results store: one row per (env, setting, method, N, query).
+
+Each row is its own small JSON file, written atomically (write, rename), under
+<store>/<env>/<setting>/<method>/N<N>/q<query>.json. Re-running skips rows that exist; an
+interrupted run loses only the query in flight; concurrent runs never write the same temporary
+file, and a row written twice has the same content. Shards of one evaluation write disjoint rows,
+so copying their stores together gives the store of one unsharded run. `rows()` reads everything
+into a pandas DataFrame; `consolidate()` writes it as one CSV (atomically).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from fsdbench.data.storage import atomic_write_bytes
+
+
+class ResultStore:
+    def __init__(self, root: Path):
+        self.root = Path(root)
+
+    def row_path(self, env: str, setting: str, method: str, N: int, query: int) -> Path:
+        return self.root / env / setting / method / f"N{N}" / f"q{query:04d}.json"
+
+    def has(self, *key) -> bool:
+        return self.row_path(*key).exists()
+
+    def write(self, row: dict) -> None:
+        p = self.row_path(row["env"], row["setting"], row["method"], row["N"], row["query"])
+        atomic_write_bytes(p, (json.dumps(row, default=float) + "\n").encode())
+
+    def rows(self):
+        import pandas as pd
+
+        recs = []
+        for p in sorted(self.root.glob("*/*/*/N*/q*.json")):
+            try:
+                recs.append(json.loads(p.read_text()))
+            except (json.JSONDecodeError, OSError):
+                continue  # a row being replaced right now; the atomic rename makes this transient
+        return pd.DataFrame.from_records(recs)
+
+    def consolidate(self, path: Path) -> int:
+        df = self.rows()
+        if len(df):
+            df = df.sort_values(["env", "setting", "method", "N", "query"])
+        atomic_write_bytes(path, df.to_csv(index=False).encode())
+        return len(df)

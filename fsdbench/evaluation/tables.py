@@ -1,0 +1,152 @@
+"""Table I (benchmark) and Table II (ablation) from the results store, in md / csv / latex."""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+
+import numpy as np
+import pandas as pd
+
+from fsdbench.evaluation.metrics import bootstrap_interval, wilson_interval
+
+ENVS = ("simple2d", "dense2d", "spheres3d", "warehouse")
+ENV_TITLES = {"simple2d": "Simple2D", "dense2d": "Dense2D", "spheres3d": "Spheres3D", "warehouse": "Warehouse"}
+BENCH_METHODS = ("gpmp", "mpd", "mpd-retrain", "mpd-spline", "fsdmp")
+METHOD_TITLES = {"gpmp": "GPMP", "mpd": "MPD", "mpd-retrain": "MPD-Retrain", "mpd-spline": "MPD-Spline",
+                 "fsdmp": "FSD-MP", "fsdmp-fno": "FNO", "fsdmp-white": "White Noise", "fsdmp-unet": "UNet"}
+BENCH_COLS = [("train", 64), ("train", 1024), ("extra", 64), ("extra", 1024)]
+ABL_METHODS = ("fsdmp", "fsdmp-fno", "fsdmp-white", "fsdmp-unet")
+ABL_ENVS = ("dense2d", "warehouse")
+ABL_N = (32, 64, 256, 512, 1024)
+# cells the paper marks "--": a method that does not apply at that N
+NOT_APPLICABLE = {("mpd", 1024), ("mpd-retrain", 64)}
+
+
+def aggregate(rows: pd.DataFrame) -> pd.DataFrame:
+    """One line per (env, method, setting, N): success and valid (%) with 95% intervals."""
+    out = []
+    if rows is None or not len(rows):
+        return pd.DataFrame(columns=["env", "method", "setting", "N", "success", "valid", "queries", "samples"])
+    for key, g in rows.groupby(["env", "method", "setting", "N"]):
+        n = len(g)
+        succ = g["success"].to_numpy(dtype=float)
+        val = g["valid"].to_numpy(dtype=float)
+        lo_s, hi_s = wilson_interval(float(succ.sum()), n)
+        lo_v, hi_v = bootstrap_interval(val)
+        out.append(dict(zip(["env", "method", "setting", "N"], key, strict=True),
+                        success=100 * succ.mean(), valid=100 * val.mean(),
+                        success_lo=100 * lo_s, success_hi=100 * hi_s, valid_lo=100 * lo_v, valid_hi=100 * hi_v,
+                        queries=n, samples=int(g["samples"].sum()),
+                        plan_seconds=float(g["plan_seconds"].mean()) if "plan_seconds" in g else math.nan))
+    return pd.DataFrame(out)
+
+
+def paper_tables() -> tuple[pd.DataFrame, pd.DataFrame]:
+    data = resources.files("fsdbench.evaluation").joinpath("data")
+    t1 = pd.read_csv(data.joinpath("paper-table1.csv").open())
+    t2 = pd.read_csv(data.joinpath("paper-table2.csv").open())
+    return t1, t2
+
+
+def _fmt(v) -> str:
+    return "--" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.1f}"
+
+
+def _cell(agg, env, method, setting, N, field, paper=None):
+    if (method, N) in NOT_APPLICABLE:
+        return "--"
+    m = agg[(agg.env == env) & (agg.method == method) & (agg.setting == setting) & (agg.N == N)]
+    ours = "n/r" if not len(m) else f"{m.iloc[0][field]:.1f}"
+    if paper is None:
+        return ours
+    p = paper[(paper.env == env) & (paper.method == method) & (paper.N == N)]
+    if "setting" in paper:
+        p = p[p.setting == setting]
+    pv = p.iloc[0][field] if len(p) else math.nan
+    if not len(m) or pv is None or (isinstance(pv, float) and math.isnan(pv)):
+        return f"{ours} ({_fmt(pv)})"
+    return f"{ours} ({_fmt(pv)}, {m.iloc[0][field] - pv:+.1f})"
+
+
+def benchmark_table(agg: pd.DataFrame, vs_paper: bool = False) -> pd.DataFrame:
+    paper = paper_tables()[0] if vs_paper else None
+    recs = []
+    for env in ENVS:
+        for method in BENCH_METHODS:
+            rec = {"Env": ENV_TITLES[env], "Method": METHOD_TITLES[method]}
+            for setting, N in BENCH_COLS:
+                group = "Train" if setting == "train" else "Extra"
+                for field, title in (("success", "Succ."), ("valid", "Valid")):
+                    rec[f"{group} N={N} {title}"] = _cell(agg, env, method, setting, N, field, paper)
+            recs.append(rec)
+    return pd.DataFrame(recs)
+
+
+def ablation_table(agg: pd.DataFrame, vs_paper: bool = False) -> pd.DataFrame:
+    paper = paper_tables()[1] if vs_paper else None
+    recs = []
+    for method in ABL_METHODS:
+        rec = {"Method": METHOD_TITLES[method]}
+        for env in ABL_ENVS:
+            for N in ABL_N:
+                rec[f"{ENV_TITLES[env]} N={N}"] = _cell(agg, env, method, "train", N, "valid", paper)
+        recs.append(rec)
+    return pd.DataFrame(recs)
+
+
+def long_csv(agg: pd.DataFrame, which: str) -> pd.DataFrame:
+    """The machine-readable form: env,method,setting,N,success,valid,queries,samples (+ intervals)."""
+    if not len(agg):
+        return agg
+    if which == "ablation":
+        agg = agg[agg.method.isin(ABL_METHODS) & agg.env.isin(ABL_ENVS) & (agg.setting == "train")]
+    elif which == "benchmark":
+        agg = agg[agg.method.isin(BENCH_METHODS)]
+    cols = ["env", "method", "setting", "N", "success", "valid", "queries", "samples",
+            "success_lo", "success_hi", "valid_lo", "valid_hi", "plan_seconds"]
+    return agg[cols].sort_values(["env", "method", "setting", "N"]).round(3)
+
+
+def to_markdown(df: pd.DataFrame) -> str:
+    cols = list(df.columns)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, r in df.iterrows():
+        lines.append("| " + " | ".join(str(r[c]) for c in cols) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def to_latex(df: pd.DataFrame, caption: str) -> str:
+    cols = list(df.columns)
+    body = [" & ".join(str(r[c]).replace("%", r"\%") for c in cols) + r" \\" for _, r in df.iterrows()]
+    return "\n".join([
+        r"\begin{table}[htb]", r"\centering", rf"\caption{{{caption}}}",
+        r"\begin{tabular}{" + "l" * 2 + "c" * (len(cols) - 2) + "}", r"\toprule",
+        " & ".join(cols) + r" \\", r"\midrule", *body, r"\bottomrule", r"\end{tabular}", r"\end{table}", ""])
+
+
+def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bool = False) -> str:
+    agg = aggregate(rows)
+    parts = []
+    for w in (["benchmark", "ablation"] if which == "all" else [which]):
+        if fmt == "csv":
+            parts.append(long_csv(agg, w).to_csv(index=False))
+            continue
+        df = benchmark_table(agg, vs_paper) if w == "benchmark" else ablation_table(agg, vs_paper)
+        title = ("Table I: success / valid rate (%) per environment, method, setting and N"
+                 if w == "benchmark" else "Table II: valid rate (%) across N, prior only")
+        if fmt == "latex":
+            parts.append(to_latex(df, title))
+        else:
+            note = " Cells: ours (paper, difference)." if vs_paper else ""
+            parts.append(f"### {title}\n\n'--': not applicable; 'n/r': not run yet.{note}\n\n" + to_markdown(df))
+    return "\n".join(parts)
+
+
+def valid_rate_curve(rows: pd.DataFrame, env: str, method: str, setting: str = "train") -> dict[int, float]:
+    agg = aggregate(rows)
+    m = agg[(agg.env == env) & (agg.method == method) & (agg.setting == setting)]
+    return {int(r.N): float(r.valid) for r in m.itertuples()}
+
+
+__all__ = ["aggregate", "render", "benchmark_table", "ablation_table", "long_csv", "np"]
