@@ -404,6 +404,89 @@ def table(which: str = typer.Option("all", "--which", help="benchmark | ablation
 
 
 @app.command()
+def reproduce(profile: str = typer.Option("cpu", "--profile", help="smoke | cpu | paper"),
+              env: str = typer.Option("all", "--env"),
+              methods: str = typer.Option(None, "--methods", help="restrict Table I methods (comma-separated)"),
+              out: Path = typer.Option(None, "--out", help="default: results/ (cpu, paper) or <workdir>/results-smoke"),
+              workers: int = typer.Option(1, "--workers"),
+              workdir: Path = WorkdirOpt):
+    """Run every stage (datasets, trainings, evaluations, tables, figures); finished stages are skipped."""
+    _set_workdir(workdir)
+    from fsdbench import reproduce as rep
+    from fsdbench.registry import parse_env_list
+    from fsdbench.runtime import workdir as wd
+
+    envs_ = parse_env_list(env)
+    out = out or (wd() / "results-smoke" if profile == "smoke" else Path("results"))
+    rep.run(profile, envs_, out, _console(), methods=methods.split(",") if methods else None, workers=workers)
+
+
+@app.command()
+def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ablation | curves | all"),
+         env: str = typer.Option("dense2d", "--env"), method: str = typer.Option("fsdmp", "--method"),
+         out: Path = typer.Option(Path("results/figures"), "--out", help="output folder"),
+         store: Path = typer.Option(None, "--store"), samples: int = typer.Option(20, "--samples"),
+         workdir: Path = WorkdirOpt):
+    """Figures: cross-resolution samples, per-environment samples, ablation valid-vs-N, learning curves."""
+    _set_workdir(workdir)
+    import json as _json
+
+    from fsdbench.evaluation import plots, queries
+    from fsdbench.learned import model_dir
+    from fsdbench.registry import get_env, get_planner_class
+
+    valid = ("cross-resolution", "samples", "ablation", "curves", "all")
+    if what not in valid:
+        raise UserError(f"unknown figure '{what}'; valid: {', '.join(valid)}")
+    out.mkdir(parents=True, exist_ok=True)
+    console = _console()
+    e = get_env(env)
+    if what in ("cross-resolution", "all") and e.robot.dof == 2:
+        s, g = queries.load(e, "eval", 2)
+        fig = plots.cross_resolution_figure(get_planner_class(method)(e), e, "extra", s, g, samples=samples)
+        fig.savefig(out / f"cross_resolution_{env}.png", dpi=110)
+        console.print(f"wrote {out / f'cross_resolution_{env}.png'}")
+    if what in ("samples", "all"):
+        from fsdbench.planner import Problem
+
+        s, g = queries.load(e, "eval", 1)
+        trajs = get_planner_class(method)(e).plan(Problem(e, "train", s[0], g[0]), samples, 64)
+        plots.environment_figure(e, "train", trajs=trajs, title=f"{method} on {env}, query 0").savefig(
+            out / f"samples_{method}_{env}.png", dpi=110)
+        console.print(f"wrote {out / f'samples_{method}_{env}.png'}")
+    if what in ("ablation", "all"):
+        from fsdbench.evaluation.tables import ABL_METHODS, METHOD_TITLES, valid_rate_curve
+
+        rows = _store(store).rows()
+        if len(rows):
+            curves = {METHOD_TITLES[m]: valid_rate_curve(rows, env, m) for m in ABL_METHODS}
+            plots.valid_vs_N_figure(curves, f"{env}: valid rate vs N (prior only)").savefig(
+                out / f"ablation_{env}.png", dpi=110)
+            console.print(f"wrote {out / f'ablation_{env}.png'}")
+    if what in ("curves", "all"):
+        log = model_dir(method, env) / "log.jsonl"
+        if log.exists():
+            recs = [_json.loads(x) for x in log.read_text().splitlines() if x.strip()]
+            plots.learning_curve_figure({f"{method} {env}": recs}).savefig(out / f"learning_curve_{method}_{env}.png",
+                                                                          dpi=110)
+            console.print(f"wrote {out / f'learning_curve_{method}_{env}.png'}")
+
+
+@app.command()
+def bench(methods: str = typer.Option("all", "--methods"), out: Path = typer.Option(Path("results"), "--out"),
+          env: str = typer.Option("simple2d", "--env", help="point-mass environment for planning times"),
+          workdir: Path = WorkdirOpt):
+    """Speed: checker throughput, training step time and GFLOP/s, planning time vs N -> results/perf.md."""
+    _set_workdir(workdir)
+    from fsdbench.evaluation import bench as bench_mod
+    from fsdbench.registry import planner_names
+
+    ms = [m for m in planner_names() if m != "linear"] if methods == "all" else methods.split(",")
+    path = bench_mod.run(out, ms, env, console=_console())
+    _console().print(f"wrote {path}")
+
+
+@app.command()
 def demo():
     """The Quickstart job at its smallest profile (what `make demo` runs)."""
     from fsdbench import demo as demo_mod

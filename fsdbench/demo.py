@@ -1,4 +1,4 @@
-"""`fsdbench demo`: the main job at its smallest profile, end to end."""
+"""`fsdbench demo`: the main job at its smallest profile (what `make demo` runs)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ def run(console) -> None:
     steps = [
         ["envs"],
         ["planners"],
-        ["show", "--env", "dense2d", "--setting", "extra"],
-        ["show", "--env", "warehouse", "--setting", "extra"],
+        ["show", "--env", "dense2d", "--setting", "extra", "--out", "runs/demo/figures/dense2d-extra.png"],
+        ["reproduce", "--profile", "smoke", "--env", "simple2d", "--workers", "2"],
     ]
     t0 = time.time()
     for args in steps:

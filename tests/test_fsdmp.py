@@ -111,12 +111,12 @@ def test_training_lowers_val_loss_and_resume_is_exact(smoke_simple2d, tmp_path, 
     home, _ = smoke_simple2d
     cls = get_planner_class("fsdmp")
     runs = {}
-    for name, plan in (("full", [40]), ("resumed", [20, 40])):
+    for name, stops in (("full", [None]), ("resumed", [20, None])):
         w = tmp_path / name
         shutil.copytree(home / "datasets", w / "datasets")
         monkeypatch.setenv("FSDBENCH_HOME", str(w))
-        for steps in plan:
-            path = cls.train("simple2d", profile="smoke", steps=steps, progress=False, **SMALL)
+        for stop in stops:  # an interruption at step 20, then the same command again
+            path = cls.train("simple2d", profile="smoke", steps=40, progress=False, stop_at_step=stop, **SMALL)
         runs[name] = load_checkpoint(path)
     a, b = runs["full"]["state_dict"], runs["resumed"]["state_dict"]
     for k in a:

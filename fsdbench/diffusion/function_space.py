@@ -47,6 +47,10 @@ class FSDConfig:
     drift: str = "constant"  # λ_k ≡ 1 (standard VP per mode) or "power"
     gamma: float = 0.0
     target: str = "x0"
+    # sin/cos(2^j π x) of the absolute noisy trajectory (normalised to [-1, 1] by the joint limits),
+    # j < pos_features: pointwise in τ, so resolution-free; lets the operator represent the fixed
+    # obstacle layout as a function of position
+    pos_features: int = 0
 
     def __post_init__(self):
         if self.target not in TARGETS:
@@ -78,7 +82,7 @@ class FunctionSpaceDiffusion(nn.Module):
         self.register_buffer("scale", torch.ones(dof) if scale is None else torch.tensor(scale, dtype=torch.float32))
         self.register_buffer("xi_std", self.prior.sine_variances().sqrt().float())  # [K]
         cond_dim = 2 * dof + self.cfg.time_embed
-        in_ch = 2 * dof  # x̃_t and the start-goal line (normalised)
+        in_ch = 2 * dof * (1 + self.cfg.pos_features)  # x̃_t, absolute x_t (normalised), features
         if self.cfg.backbone == "unet":
             from fsdbench.nn.unet import TemporalUNet
 
@@ -119,8 +123,11 @@ class FunctionSpaceDiffusion(nn.Module):
         a_k = self.prior.alpha_k(ab)[..., None]  # [B, K, 1]
         tau = spectral.grid(N, dtype=b_t.dtype)
         x_in = spectral.dst_synth(b_t, N)
-        line = spectral.from_zero_end(torch.zeros_like(x_in), self.normalise_q(q_s), self.normalise_q(q_g), tau)
-        out = self.net(torch.cat([x_in, line], dim=-1), tau, self.condition(q_s, q_g, t))
+        x_abs = self.normalise_q(spectral.from_zero_end(x_in * self.scale, q_s, q_g, tau))
+        feats = [x_in, x_abs]
+        for j in range(self.cfg.pos_features):
+            feats += [torch.sin((2 ** j) * torch.pi * x_abs), torch.cos((2 ** j) * torch.pi * x_abs)]
+        out = self.net(torch.cat(feats, dim=-1), tau, self.condition(q_s, q_g, t))
         # the output is a function; its zero-end part's first K modes are the prediction
         out_b = spectral.dst_coeffs(out - _line(out, tau), self.cfg.modes)
         sa, s1 = a_k.sqrt(), (1 - a_k).sqrt()

@@ -87,8 +87,12 @@ def validation_loss(model, data: dict, seed: int, batch_size: int = 256, repeats
 
 def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Path, meta: dict,
           console=None, progress: bool = True,
-          eval_hook: Callable[[int, torch.nn.Module], dict] | None = None) -> Path:
-    """Train (or resume) `model`; checkpoints go to run_dir/last.pt. Returns the checkpoint path."""
+          eval_hook: Callable[[int, torch.nn.Module], dict] | None = None,
+          stop_at_step: int | None = None, time_budget: float | None = None) -> Path:
+    """Train (or resume) `model`; checkpoints go to run_dir/last.pt. Returns the checkpoint path.
+
+    `stop_at_step` / `time_budget` (seconds of this call) end the call early with a checkpoint; the
+    schedule still refers to `cfg.steps`, so re-running the same command continues exactly."""
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = run_dir / "last.pt"
     log_path = run_dir / "log.jsonl"
@@ -131,7 +135,12 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
     with Progress(*columns, console=console, disable=not progress) as bar:
         task = bar.add_task(meta.get("name", "train"), total=cfg.steps, completed=step, loss="-", val="-", rate="-")
         t_last, s_last = time.perf_counter(), step
+        t_call = time.perf_counter()
         while step < cfg.steps:
+            if (stop_at_step is not None and step >= stop_at_step) or \
+                    (time_budget is not None and time.perf_counter() - t_call > time_budget):
+                checkpoint(val)
+                break
             t0 = time.perf_counter()
             g = torch.Generator().manual_seed(1_000_003 * (cfg.seed + 1) + step)
             idx = torch.randint(0, n, (cfg.batch_size,), generator=g)
@@ -145,7 +154,7 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
             step += 1
             ema.update(model, step)
             wall += time.perf_counter() - t0
-            lv = float(loss)
+            lv = float(loss.detach())
             ema_loss = lv if ema_loss is None else 0.98 * ema_loss + 0.02 * lv
             rec = None
             if step % cfg.val_every == 0 or step == cfg.steps:

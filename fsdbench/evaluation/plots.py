@@ -107,3 +107,68 @@ def environment_figure(env: Environment, setting: str, q=None, trajs=None, title
     ax.set_title(title or f"{env.name} ({setting})")
     fig.tight_layout()
     return fig
+
+
+def cross_resolution_figure(planner, env: Environment, setting: str, starts, goals, Ns=(50, 64, 1024, 2000),
+                            samples: int = 20, queries=(0, 0, 1, 1)):
+    """The paper's cross-resolution figure: one model sampled at several N over the environment."""
+    from fsdbench.geometry.validity import ValidityChecker
+    from fsdbench.planner import Problem
+
+    plt = _mpl()
+    fig, axes = plt.subplots(1, len(Ns), figsize=(4 * len(Ns), 4.2))
+    checker = ValidityChecker(env, setting)
+    for ax, N, q in zip(np.atleast_1d(axes), Ns, queries, strict=False):
+        draw_obstacles_2d(ax, env, setting)
+        trajs = planner.plan(Problem(env, setting, starts[q], goals[q]), samples, N, guide=setting == "extra")
+        ok = checker.check(trajs).valid
+        for t, v in zip(trajs, ok, strict=True):
+            ax.plot(t[:, 0], t[:, 1], lw=0.8, color="tab:blue" if v else "tab:orange", alpha=0.8)
+        ax.plot(*starts[q], "go")
+        ax.plot(*goals[q], "r*", markersize=10)
+        ax.set_title(f"N={N}, query {q}: {ok.mean():.0%} valid")
+    fig.tight_layout()
+    return fig
+
+
+def valid_vs_N_figure(curves: dict[str, dict[int, float]], title: str):
+    """Valid rate against N (log scale) for several methods: {method: {N: valid %}}."""
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for name, c in curves.items():
+        if c:
+            ns = sorted(c)
+            ax.plot(ns, [c[n] for n in ns], "o-", label=name)
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("N (waypoints)")
+    ax.set_ylabel("valid rate (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+def learning_curve_figure(logs: dict[str, list[dict]]):
+    """Validation valid rate at N=64 and N=1024 (and the validation loss) against training time."""
+    plt = _mpl()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5))
+    for name, recs in logs.items():
+        pts = [r for r in recs if "val_valid_N64" in r]
+        if pts:
+            t = [r["train_seconds"] / 60 for r in pts]
+            a1.plot(t, [100 * r["val_valid_N64"] for r in pts], "o-", label=f"{name} N=64")
+            a1.plot(t, [100 * r["val_valid_N1024"] for r in pts], "s--", label=f"{name} N=1024")
+        vl = [r for r in recs if r.get("val_loss") is not None]
+        if vl:
+            a2.plot([r["train_seconds"] / 60 for r in vl], [r["val_loss"] for r in vl], label=name)
+    a1.set_xlabel("training time (min)")
+    a1.set_ylabel("valid rate on validation queries (%)")
+    a1.set_ylim(0, 100)
+    a1.legend(fontsize=7)
+    a2.set_xlabel("training time (min)")
+    a2.set_ylabel("validation loss")
+    a2.set_yscale("log")
+    a2.legend(fontsize=7)
+    fig.tight_layout()
+    return fig

@@ -40,8 +40,14 @@ def parse_methods(spec: str) -> list[str]:
 
 def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
     """Evaluate; returns counts of rows written / skipped and the notes (skips, missing models)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-        TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     from fsdbench.evaluation import queries as qmod
     from fsdbench.evaluation.metrics import query_metrics

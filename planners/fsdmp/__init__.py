@@ -55,7 +55,8 @@ class FSDMPPlanner(LearnedPlanner):
     @classmethod
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = 64,
               console=None, progress: bool = True, eval_every: int | None = None,
-              dataset_profile: str | None = None, seed: int | None = None, **model_overrides):
+              dataset_profile: str | None = None, seed: int | None = None, stop_at_step: int | None = None,
+              time_budget: float | None = None, **model_overrides):
         import torch
 
         from fsdbench import spectral
@@ -77,6 +78,7 @@ class FSDMPPlanner(LearnedPlanner):
         prior = cfg.prior()
         b_raw = spectral.dst_coeffs(spectral.zero_end(x, q_s, q_g), cfg.modes)
         scale = FunctionSpaceDiffusion.fit_scale(b_raw, prior)
+        torch.manual_seed(tcfg.seed)  # the initial weights depend on the seed only
         model = FunctionSpaceDiffusion(env.robot.dof, asdict(cfg), env.robot.q_lower.tolist(),
                                        env.robot.q_upper.tolist(), scale.tolist(), train_N=N)
         val_mask = torch.as_tensor(split_contexts(data.context, seed=tcfg.seed))
@@ -97,7 +99,7 @@ class FSDMPPlanner(LearnedPlanner):
                           f"trajectories from {root.name}; {sum(p.numel() for p in model.parameters()):,} "
                           f"parameters; {tcfg.steps} steps -> {out_dir}")
         return train(model, train_data, val_data, tcfg, out_dir, meta, console=console, progress=progress,
-                     eval_hook=hook)
+                     eval_hook=hook, stop_at_step=stop_at_step, time_budget=time_budget)
 
 
 class FSDMPFNOPlanner(FSDMPPlanner):
@@ -116,3 +118,22 @@ class FSDMPUNetPlanner(FSDMPPlanner):
     name = "fsdmp-unet"
     description = "Ablation: FSD-MP with a temporal U-Net backbone (resolution-dependent)"
     model_overrides = {"backbone": "unet"}
+
+
+def _bench_model(cls, env, batch: int, N: int):
+    """A freshly initialised model and a synthetic batch (for `fsdbench bench`)."""
+    import torch
+
+    from fsdbench.diffusion.function_space import FunctionSpaceDiffusion
+
+    cfg = cls.model_config()
+    dof = env.robot.dof
+    model = FunctionSpaceDiffusion(dof, asdict(cfg), env.robot.q_lower.tolist(), env.robot.q_upper.tolist(),
+                                   train_N=N)
+    g = torch.Generator().manual_seed(0)
+    lo, hi = torch.as_tensor(env.robot.q_lower).float(), torch.as_tensor(env.robot.q_upper).float()
+    q = lambda: lo + (hi - lo) * torch.rand(batch, dof, generator=g)  # noqa: E731
+    return model, {"b0": torch.randn(batch, cfg.modes, dof, generator=g) * 0.3, "q_s": q(), "q_g": q()}
+
+
+FSDMPPlanner.bench_model = classmethod(_bench_model)

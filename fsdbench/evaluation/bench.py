@@ -1,0 +1,169 @@
+"""`fsdbench bench`: speed figures (medians of repeated runs) written to results/perf.md."""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fsdbench.errors import UserError
+
+
+def _median_time(fn, repeats: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def checker_throughput(env_name: str, repeats: int = 5) -> float:
+    """Configurations per second of the batched validity checker (random configurations)."""
+    import torch
+
+    from fsdbench.geometry.validity import ValidityChecker
+    from fsdbench.registry import get_env
+
+    env = get_env(env_name)
+    ch = ValidityChecker(env, "extra")
+    n = 200_000 if env.robot.dof == 2 else 16_384
+    q = torch.as_tensor(env.robot.sample_uniform(n, np.random.default_rng(0)), dtype=torch.float32)
+    _ = ch.grid  # built once per checker, outside the timing
+    return n / _median_time(lambda: ch.config_flags(q), repeats)
+
+
+def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, repeats: int = 20) -> dict:
+    """Median wall time of one training step (forward, backward, AdamW) and achieved GFLOP/s."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from fsdbench.registry import get_env, get_planner_class
+
+    env = get_env(env_name)
+    cls = get_planner_class(method)
+    if not hasattr(cls, "bench_model"):
+        raise UserError(f"{method} has no benchmark model")
+    model, batch_data = cls.bench_model(env, batch, N)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    g = torch.Generator().manual_seed(0)
+
+    def step():
+        loss = model.loss(**batch_data, generator=g)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    with FlopCounterMode(display=False) as fc:
+        step()
+    flops = fc.get_total_flops()
+    t = _median_time(step, repeats, warmup=3)
+    return {"step_ms": 1000 * t, "gflops": flops / t / 1e9, "params": sum(p.numel() for p in model.parameters())}
+
+
+def planning_times(method: str, env_name: str, Ns, samples: int = 100, repeats: int = 3) -> dict:
+    from fsdbench.evaluation import queries
+    from fsdbench.planner import Problem
+    from fsdbench.registry import get_env, get_planner_class
+
+    env = get_env(env_name)
+    planner = get_planner_class(method)(env)
+    if getattr(planner, "learned", False):
+        planner.load()
+    s, g = queries.load(env, "val", 1)
+    out = {}
+    for guided, setting in ((False, "train"), (True, "extra")):
+        for N in Ns:
+            if not planner.supports(N):
+                continue
+            pr = Problem(env, setting, s[0], g[0])
+            out[(guided, N)] = _median_time(lambda pr=pr, N=N, guided=guided: planner.plan(pr, samples, N, guided),
+                                            repeats, warmup=1)
+    return out
+
+
+def dataset_throughput() -> dict:
+    """Trajectories per minute per environment, from the stored per-context timings."""
+    from fsdbench.data import dataset as ds
+    from fsdbench.registry import env_names
+
+    out = {}
+    for name in env_names():
+        try:
+            data = ds.load(ds.find(name))
+        except UserError:
+            continue
+        st = data.stats()
+        busy = sum(st["timings_total_s"].values())
+        out[name] = {"generated": st["generated"], "kept_fraction": st["kept_fraction"],
+                     "traj_per_min_per_worker": 60 * st["generated"] / busy if busy else float("nan")}
+    return out
+
+
+def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=None) -> Path:
+    from fsdbench.evaluation.plots import _mpl
+    from fsdbench.runtime import git_commit, torch_setup
+
+    torch = torch_setup()
+    say = console.print if console else print
+    lines = ["# Performance", "",
+             f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+             f"torch {torch.__version__}, {torch.get_num_threads()} threads; commit `{git_commit()}`; "
+             f"{time.strftime('%Y-%m-%d %H:%M')}. Every figure is the median of repeated runs.", "",
+             "Regenerate: `fsdbench bench`", "", "## Validity checker", "", "| env | configurations/s |", "|---|---|"]
+    for env in ("simple2d", "dense2d", "spheres3d", "warehouse"):
+        r = checker_throughput(env)
+        say(f"checker {env}: {r:,.0f} configs/s")
+        lines.append(f"| {env} | {r:,.0f} |")
+    lines += ["", "## Training step (batch 128, N=64)", "", "| method | env | params | step (ms) | GFLOP/s |",
+              "|---|---|---|---|---|"]
+    from fsdbench.registry import get_planner_class
+
+    for m in methods:
+        cls = get_planner_class(m)
+        if not hasattr(cls, "bench_model"):
+            continue
+        for env in (envs_2d, "spheres3d"):
+            r = training_step(m, env)
+            say(f"train step {m} {env}: {r['step_ms']:.1f} ms, {r['gflops']:.1f} GFLOP/s")
+            lines.append(f"| {m} | {env} | {r['params']:,} | {r['step_ms']:.1f} | {r['gflops']:.1f} |")
+    Ns = (32, 64, 128, 256, 512, 1024, 2048)
+    lines += ["", f"## Planning time, 100 samples, {envs_2d} (seconds)", "",
+              "| method | guided | " + " | ".join(f"N={n}" for n in Ns) + " |", "|---|---|" + "---|" * len(Ns)]
+    curves = {}
+    for m in methods:
+        try:
+            pt = planning_times(m, envs_2d, Ns)
+        except UserError as exc:
+            say(f"[yellow]skip {m}:[/] {exc}")
+            continue
+        for guided in (False, True):
+            row = [f"{pt[(guided, n)]:.3f}" if (guided, n) in pt else "--" for n in Ns]
+            lines.append(f"| {m} | {'yes' if guided else 'no'} | " + " | ".join(row) + " |")
+            curves[f"{m}{' guided' if guided else ''}"] = {n: pt[(guided, n)] for n in Ns if (guided, n) in pt}
+    lines += ["", "## Dataset throughput", "", "| env | generated | kept | trajectories/min per worker |",
+              "|---|---|---|---|"]
+    for env, r in dataset_throughput().items():
+        lines.append(f"| {env} | {r['generated']} | {r['kept_fraction']:.1%} | {r['traj_per_min_per_worker']:.1f} |")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "perf.md"
+    path.write_text("\n".join(lines) + "\n")
+    if curves:
+        plt = _mpl()
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        for name, c in curves.items():
+            ax.plot(sorted(c), [c[n] for n in sorted(c)], "o-", label=name)
+        ax.set_xscale("log", base=2)
+        ax.set_yscale("log")
+        ax.set_xlabel("N")
+        ax.set_ylabel("planning time, 100 samples (s)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out_dir / "perf_planning.png", dpi=110)
+    return path

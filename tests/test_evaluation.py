@@ -1,0 +1,98 @@
+"""Evaluation: query sets, store resume, tables, one checker."""
+
+import numpy as np
+import pandas as pd
+
+from fsdbench.evaluation import queries
+from fsdbench.evaluation.runner import EvalSpec, run
+from fsdbench.evaluation.store import ResultStore
+from fsdbench.evaluation.tables import aggregate, render
+from fsdbench.geometry.validity import ValidityChecker
+from fsdbench.registry import get_env
+
+
+def test_query_sets_fixed_and_valid(workdir):
+    env = get_env("dense2d")
+    s1, g1 = queries.load(env, "eval", 10)
+    s2, g2 = queries.generate(env, "eval", 10)
+    np.testing.assert_array_equal(s1, s2)
+    np.testing.assert_array_equal(g1, g2)
+    sv, _ = queries.load(env, "val", 10)
+    assert not np.allclose(sv, s1)
+    ch = ValidityChecker(env, "extra", margin=env.robot.dataset_cutoff)
+    assert ch.configs_valid(s1).all() and ch.configs_valid(g1).all()
+    assert (np.linalg.norm(s1 - g1, axis=1) > env.robot.start_goal_threshold).all()
+
+
+def _spec(**kw):
+    base = dict(envs=["simple2d"], methods=["linear"], settings=["train", "extra"], Ns=[64, 1024], queries=4,
+                samples=2)
+    base.update(kw)
+    return EvalSpec(**base)
+
+
+def test_eval_resume_and_idempotence(workdir, tmp_path):
+    a = ResultStore(tmp_path / "a")
+    run(_spec(), a, progress=False)
+    b = ResultStore(tmp_path / "b")
+    run(_spec(queries=2), b, progress=False)  # "interrupted" after two queries
+    out = run(_spec(), b, progress=False)
+    assert out["skipped"] == 2 * 2 * 2
+    again = run(_spec(), b, progress=False)
+    assert again["written"] == 0
+    cols = ["env", "setting", "method", "N", "query", "valid", "success", "n_valid"]
+    ra = a.rows().sort_values(cols[:5])[cols].reset_index(drop=True)
+    rb = b.rows().sort_values(cols[:5])[cols].reset_index(drop=True)
+    pd.testing.assert_frame_equal(ra, rb)
+
+
+def test_shards_merge_to_unsharded(workdir, tmp_path):
+    full = ResultStore(tmp_path / "full")
+    run(_spec(settings=["train"], Ns=[64]), full, progress=False)
+    merged = ResultStore(tmp_path / "merged")
+    for i in (1, 2):
+        run(_spec(settings=["train"], Ns=[64], shard=(i, 2)), merged, progress=False)
+    t1 = render(full.rows(), "benchmark", "csv")
+    t2 = render(merged.rows(), "benchmark", "csv")
+    assert t1 == t2
+
+
+def test_eval_uses_the_one_checker(workdir, tmp_path):
+    """A query whose straight line `fsdbench check` calls invalid is counted invalid by eval."""
+    env = get_env("simple2d")
+    s, g = queries.load(env, "eval", 6)
+    store = ResultStore(tmp_path / "s")
+    run(_spec(settings=["train"], Ns=[64], queries=6), store, progress=False)
+    rows = store.rows().sort_values("query")
+    for q, row in zip(range(6), rows.itertuples(), strict=True):
+        line = np.linspace(s[q], g[q], 64)
+        assert bool(ValidityChecker(env, "train").check(line).valid[0]) == (row.valid == 1.0)
+
+
+def _hand_rows():
+    recs = []
+    for q in range(10):
+        for method, N, valid in (("fsdmp", 64, 0.9), ("fsdmp", 1024, 0.8), ("mpd", 64, 1.0)):
+            recs.append(dict(env="simple2d", setting="train", method=method, N=N, query=q,
+                             success=float(q < 9 or method != "fsdmp"), valid=valid, samples=10,
+                             plan_seconds=0.1))
+    return pd.DataFrame(recs)
+
+
+def test_tables_from_hand_made_store():
+    rows = _hand_rows()
+    agg = aggregate(rows)
+    f = agg[(agg.method == "fsdmp") & (agg.N == 64)].iloc[0]
+    assert abs(f.valid - 90.0) < 1e-9 and abs(f.success - 90.0) < 1e-9
+    assert f.success_lo < 90.0 < f.success_hi
+    md = render(rows, "benchmark", "md")
+    assert "| Simple2D | FSD-MP | 90.0 | 90.0 | 90.0 | 80.0 |" in md
+    assert "| Simple2D | MPD | 100.0 | 100.0 | -- | -- |" in md  # MPD does not apply at N=1024
+    assert "n/r" in md  # cells without runs are marked
+    vs = render(rows, "benchmark", "md", vs_paper=True)
+    assert "90.0 (99.9, -9.9)" in vs
+    tex = render(rows, "all", "latex")
+    assert tex.count(r"\toprule") == tex.count(r"\bottomrule") == tex.count(r"\midrule") == 2
+    assert tex.count(r"\begin{tabular}") == tex.count(r"\end{tabular}") == 2
+    csv = render(rows, "benchmark", "csv")
+    assert csv.splitlines()[0].startswith("env,method,setting,N,success,valid,queries,samples")
