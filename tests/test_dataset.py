@@ -95,3 +95,19 @@ def test_path_to_trajectory_keeps_endpoints():
     np.testing.assert_array_equal(t[-1], pts[-1])
     st = get_env("simple2d")
     assert st.dof == 2
+
+
+def test_segments_are_exact_sub_paths():
+    from fsdbench.data.augment import segments
+
+    rng = np.random.default_rng(0)
+    trajs = np.cumsum(rng.normal(size=(4, 64, 2)), axis=1)
+    full = segments(trajs, 2, 1.0, rng)  # full-length segments reproduce the trajectories
+    np.testing.assert_allclose(full[::2], trajs, atol=1e-12)
+    seg = segments(trajs, 3, 0.3, rng, n=50)
+    assert seg.shape == (12, 50, 2)
+    # every segment point lies on the trajectory's own cubic interpolant
+    fine = resample(trajs, 20000)  # spacing ~0.005 along these random-walk paths
+    for i, s in enumerate(seg):
+        d = np.linalg.norm(fine[i // 3][:, None, :] - s[None], axis=-1).min(axis=0)
+        assert d.max() < 0.01

@@ -25,6 +25,9 @@ class FSDMPPlanner(LearnedPlanner):
     #: sampling defaults (chosen on validation queries; README "FSD-MP defaults")
     ddim_steps = 25
     eta = 0.0
+    #: sub-trajectory augmentation (fsdbench.data.augment): segments per training trajectory
+    segments = 0  # 1500-step probe: 3 segments per trajectory gave 10.8% valid vs 19.8% without
+    segment_min = 0.4
 
     @classmethod
     def model_config(cls, **overrides) -> FSDConfig:
@@ -56,7 +59,7 @@ class FSDMPPlanner(LearnedPlanner):
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = 64,
               console=None, progress: bool = True, eval_every: int | None = None,
               dataset_profile: str | None = None, seed: int | None = None, stop_at_step: int | None = None,
-              time_budget: float | None = None, **model_overrides):
+              time_budget: float | None = None, segments: int | None = None, **model_overrides):
         import torch
 
         from fsdbench import spectral
@@ -85,9 +88,18 @@ class FSDMPPlanner(LearnedPlanner):
         full = {"b0": b_raw / scale, "q_s": q_s, "q_g": q_g}
         train_data = {k: v[~val_mask] for k, v in full.items()}
         val_data = {k: v[val_mask] for k, v in full.items()}
+        segments = cls.segments if segments is None else segments
+        if segments:
+            from fsdbench.data.augment import segments as make_segments
+
+            seg = torch.as_tensor(make_segments(x[~val_mask].numpy(), segments, cls.segment_min,
+                                                np.random.default_rng(tcfg.seed), n=N))
+            sb = spectral.dst_coeffs(spectral.zero_end(seg, seg[:, 0], seg[:, -1]), cfg.modes) / scale
+            train_data = {"b0": torch.cat([train_data["b0"], sb]), "q_s": torch.cat([train_data["q_s"], seg[:, 0]]),
+                          "q_g": torch.cat([train_data["q_g"], seg[:, -1]])}
         meta = {"name": f"{cls.name} {env_name}", "env": env_name, "method": cls.name,
                 "dataset_id": data.id, "dataset_dir": str(root), "train_N": N, "commit": git_commit(),
-                "versions": package_versions(), "profile": profile}
+                "versions": package_versions(), "profile": profile, "segments": segments}
         hook = None
         if tcfg.eval_every:
             from fsdbench.evaluation.curves import validation_hook
