@@ -93,10 +93,9 @@ class ValidityChecker:
         """Per-configuration collision flags (obstacle, self, workspace) for q [M, dof] (torch)."""
         import torch
 
-        torch_ = torch
         q = q.to(self.dtype)
         obstacle, selfc, workspace = [], [], []
-        with torch_.no_grad():
+        with torch.no_grad():
             for start in range(0, q.shape[0], self.chunk):
                 qc = q[start:start + self.chunk]
                 c = self.robot.spheres(qc)  # [m, S, D]
@@ -106,17 +105,10 @@ class ValidityChecker:
                 if self.mode == "mpd":
                     sdist = self.robot.mpd_self_distance(qc)
                     selfc.append((sdist < MPD_MARGIN).any(dim=-1) if sdist is not None
-                                 else torch_.zeros(len(qc), dtype=torch_.bool))
+                                 else torch.zeros(len(qc), dtype=torch.bool))
                 else:
                     selfc.append(self.robot.self_collision(qc, centers=c))
-        cat = torch.cat
-        return cat(obstacle), cat(selfc), cat(workspace)
-
-    def obstacles_sdf(self, centers):
-        """Signed distance of sphere centres [..., S, D] to the obstacle set."""
-        from fsdbench.geometry.primitives import signed_distance
-
-        return signed_distance(centers, self.obst)
+        return torch.cat(obstacle), torch.cat(selfc), torch.cat(workspace)
 
     def within_limits(self, q):
         q = q.to(self.q_lo.dtype)
