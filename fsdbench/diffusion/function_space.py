@@ -50,7 +50,7 @@ class FSDConfig:
     # sin/cos(2^j π x) of the absolute noisy trajectory (normalised to [-1, 1] by the joint limits),
     # j < pos_features: pointwise in τ, so resolution-free; lets the operator represent the fixed
     # obstacle layout as a function of position
-    pos_features: int = 4  # 1500-step probe on simple2d val queries: 19.8% valid with 4, 8.3% with 0
+    pos_features: int = 4  # 1500-step probe (simple2d, 500 contexts, val queries): 13.3% valid with 4 or 6, 7.5% with 0
 
     def __post_init__(self):
         if self.target not in TARGETS:

@@ -16,10 +16,14 @@ from fsdbench.geometry.validity import collision_cost
 
 @dataclass(frozen=True)
 class GuideConfig:
-    weight: float = 0.5  # step size on the clean estimate (normalised coefficient units)
+    """Defaults from a sweep on simple2d *validation* queries (12 x 20 samples, extra setting, N=64):
+    weight 0.5 / 2 / 5 / 10 / 20 gave 13 / 55 / 78 / 86-93 / 66 % valid; guiding over the whole chain
+    with 5 inner steps was best (92.5 %, success 100 %)."""
+
+    weight: float = 10.0  # step size on the clean estimate (normalised coefficient units)
     clip: float = 1.0  # max norm of the preconditioned step per sample
-    start_fraction: float = 0.5  # guidance active over the last fraction of the DDIM steps
-    inner_steps: int = 3
+    start_fraction: float = 1.0  # guidance active over the last fraction of the DDIM steps
+    inner_steps: int = 5
     extra_steps: int = 4  # noise-free guide-only steps at t = 0 after the chain (as MPD)
     margin: float = 0.03  # clearance targeted by the collision hinge
     smooth_weight: float = 0.0

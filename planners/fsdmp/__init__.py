@@ -26,7 +26,7 @@ class FSDMPPlanner(LearnedPlanner):
     ddim_steps = 25
     eta = 0.0
     #: sub-trajectory augmentation (fsdbench.data.augment): segments per training trajectory
-    segments = 0  # 1500-step probe: 3 segments per trajectory gave 10.8% valid vs 19.8% without
+    segments = 0  # 1500-step probe (500 contexts): 3 segments per trajectory gave 10.8% valid vs 13.3% without
     segment_min = 0.4
 
     @classmethod
