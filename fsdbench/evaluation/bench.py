@@ -83,8 +83,9 @@ def planning_times(method: str, env_name: str, Ns, samples: int = 100, repeats: 
             if not planner.supports(N):
                 continue
             pr = Problem(env, setting, s[0], g[0])
+            big = N >= 1024  # one timed run at large N (each takes seconds); warm-up happened at small N
             out[(guided, N)] = _median_time(lambda pr=pr, N=N, guided=guided: planner.plan(pr, samples, N, guided),
-                                            repeats, warmup=1)
+                                            1 if big else repeats, warmup=0 if big else 1)
     return out
 
 
