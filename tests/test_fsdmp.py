@@ -53,8 +53,7 @@ def test_fft_variant_endpoints_free_dst_variant_zero_end():
     q = torch.zeros(4, 2)
     for m in (m_dst, m_fft):
         tau = spectral.grid(64)
-        x_in = torch.cat([spectral.dst_synth(b, 64), torch.zeros(4, 64, 2)], -1)
-        out = m.net(x_in, tau, m.condition(q, q, t))
+        out = m.net(m.net_input(b, q, q, tau), tau, m.condition(q, q, t))
         if m is m_fft:
             assert out[:, [0, -1]].abs().max() > 1e-4  # the periodic basis does not force zero ends
     # after reconstruction every FSD trajectory has exact endpoints, whatever the backbone

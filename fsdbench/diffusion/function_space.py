@@ -117,17 +117,22 @@ class FunctionSpaceDiffusion(nn.Module):
         return torch.cat([qs, qg, timestep_embedding(t, self.cfg.time_embed)], dim=-1)
 
     # -- model evaluation ---------------------------------------------------------------------
+    def net_input(self, b_t, q_s, q_g, tau):
+        """Pointwise input features on the grid τ: x̃_t, the absolute x_t (normalised) and its
+        sin/cos octaves."""
+        x_in = spectral.dst_synth(b_t, len(tau))
+        x_abs = self.normalise_q(spectral.from_zero_end(x_in * self.scale, q_s, q_g, tau))
+        feats = [x_in, x_abs]
+        for j in range(self.cfg.pos_features):
+            feats += [torch.sin((2 ** j) * torch.pi * x_abs), torch.cos((2 ** j) * torch.pi * x_abs)]
+        return torch.cat(feats, dim=-1)
+
     def predict(self, b_t, t, q_s, q_g, N: int):
         """(x̂₀, ξ̂) as normalised coefficients [B, K, C] from b_t at time t [B], evaluated on N points."""
         ab = cosine_alpha_bar(t)
         a_k = self.prior.alpha_k(ab)[..., None]  # [B, K, 1]
         tau = spectral.grid(N, dtype=b_t.dtype)
-        x_in = spectral.dst_synth(b_t, N)
-        x_abs = self.normalise_q(spectral.from_zero_end(x_in * self.scale, q_s, q_g, tau))
-        feats = [x_in, x_abs]
-        for j in range(self.cfg.pos_features):
-            feats += [torch.sin((2 ** j) * torch.pi * x_abs), torch.cos((2 ** j) * torch.pi * x_abs)]
-        out = self.net(torch.cat(feats, dim=-1), tau, self.condition(q_s, q_g, t))
+        out = self.net(self.net_input(b_t, q_s, q_g, tau), tau, self.condition(q_s, q_g, t))
         # the output is a function; its zero-end part's first K modes are the prediction
         out_b = spectral.dst_coeffs(out - _line(out, tau), self.cfg.modes)
         sa, s1 = a_k.sqrt(), (1 - a_k).sqrt()
