@@ -77,7 +77,7 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
                                                                         console=console),
                       f"fsdbench train {m} --env {env_name} --profile {profile}" + (f" --N {n}" if n != 64 else ""))
         spec = EvalSpec([env_name], table_methods, ["train", "extra"], list(prof.Ns), prof.queries, prof.samples,
-                        profile=profile)
+                        profile=profile, paper_cells_only=True)
         stage(f"eval {env_name}", lambda spec=spec: _eval(run_eval, spec, store, console),
               f"fsdbench eval --env {env_name} --methods {','.join(table_methods)} --N {' '.join(map(str, prof.Ns))}"
               f" --queries {prof.queries} --samples {prof.samples} --profile {profile} --store {out / 'store'}")

@@ -23,6 +23,8 @@ class EvalSpec:
     shard: tuple[int, int] = (1, 1)
     profile: str = "cpu"
     checker: str = "exact"
+    #: skip the (method, N) cells the paper's tables mark "--" (e.g. MPD-Retrain at N=64)
+    paper_cells_only: bool = False
 
 
 def parse_methods(spec: str) -> list[str]:
@@ -51,6 +53,7 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
 
     from fsdbench.evaluation import queries as qmod
     from fsdbench.evaluation.metrics import query_metrics
+    from fsdbench.evaluation.tables import NOT_APPLICABLE
     from fsdbench.geometry.validity import ValidityChecker
     from fsdbench.planner import Problem
     from fsdbench.registry import get_env, get_planner_class
@@ -81,15 +84,18 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
                         skipped += len(mine) - len(todo)
                         if not todo:
                             continue
-                        if getattr(planner, "learned", False):
-                            try:
-                                planner.load() if not hasattr(planner, "load_for") else planner.load_for(N)
-                            except UserError as exc:
-                                notes.append(f"{label}: {exc}")
-                                continue
-                            info = getattr(planner, "checkpoint_info", {}) or {}
-                        else:
-                            info = {}
+                        if spec.paper_cells_only and (method, N) in NOT_APPLICABLE:
+                            notes.append(f"{label}: skipped (the paper's table has no such cell)")
+                            continue
+                        try:
+                            planner.check_N(N)  # per-N planners (mpd-retrain) select their model here
+                            if getattr(planner, "learned", False):
+                                planner.load()
+                        except UserError as exc:
+                            notes.append(f"{label}: {exc}")
+                            continue
+                        info = getattr(planner, "checkpoint_info", {}) if getattr(planner, "learned", False) else {}
+                        info = info or {}
                         task = bar.add_task(label, total=len(todo), valid="-")
                         vals = []
                         for q in todo:
