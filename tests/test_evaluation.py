@@ -96,3 +96,25 @@ def test_tables_from_hand_made_store():
     assert tex.count(r"\begin{tabular}") == tex.count(r"\end{tabular}") == 2
     csv = render(rows, "benchmark", "csv")
     assert csv.splitlines()[0].startswith("env,method,setting,N,success,valid,queries,samples")
+
+
+def test_reproduce_smoke_end_to_end(workdir, tmp_path):
+    """A smoke `reproduce` on simple2d: dataset, training, evaluation, tables with the paper's layout."""
+    from rich.console import Console
+
+    from fsdbench import reproduce
+    from fsdbench.evaluation.tables import BENCH_METHODS, ENV_TITLES, METHOD_TITLES
+
+    out = tmp_path / "results"
+    reproduce.run("smoke", ["simple2d"], out, Console(quiet=True), methods=["fsdmp", "mpd"], workers=2)
+    md = (out / "table_benchmark.md").read_text()
+    header = [line for line in md.splitlines() if line.startswith("| Env |")][0]
+    for col in ("Train N=64 Succ.", "Train N=64 Valid", "Train N=1024 Valid", "Extra N=64 Succ.", "Extra N=1024 Valid"):
+        assert col in header
+    for env in ENV_TITLES.values():
+        for m in BENCH_METHODS:
+            assert f"| {env} | {METHOD_TITLES[m]} |" in md
+    rows = pd.read_csv(out / "per_query.csv")
+    assert set(rows.method) == {"fsdmp", "mpd"}
+    assert set(rows[rows.method == "mpd"].N) == {64}  # MPD is refused at N=1024 ("--" in the table)
+    assert (out / "README.md").read_text().count("fsdbench ") >= 3
