@@ -70,3 +70,20 @@ class LearnedPlanner(Planner):
     def checkpoint_info(self) -> dict:
         self.load()
         return {k: self._ckpt.get(k) for k in ("step", "dataset_id", "train_seconds", "val_loss")}
+
+
+def split_train_val(full: dict, context: np.ndarray, seed: int) -> tuple[dict, dict]:
+    """Split tensors (one row per trajectory) into train / validation by held-out contexts."""
+    import torch
+
+    val = torch.as_tensor(split_contexts(context, seed=seed))
+    return {k: v[~val] for k, v in full.items()}, {k: v[val] for k, v in full.items()}
+
+
+def training_meta(method: str, env_name: str, data, N: int, profile: str, **extra) -> dict:
+    """The provenance every learned planner's checkpoint carries."""
+    from fsdbench.runtime import git_commit, package_versions
+
+    return {"name": f"{method} {env_name}", "env": env_name, "method": method, "dataset_id": data.id,
+            "dataset_dir": str(data.root), "train_N": int(N), "commit": git_commit(),
+            "versions": package_versions(), "profile": profile, **extra}

@@ -14,7 +14,7 @@ import numpy as np
 
 from fsdbench.diffusion.function_space import FSDConfig
 from fsdbench.diffusion.guidance import GuideConfig
-from fsdbench.learned import LearnedPlanner, model_dir, split_contexts
+from fsdbench.learned import LearnedPlanner, model_dir, split_contexts, split_train_val, training_meta
 from fsdbench.planner import Problem
 
 
@@ -67,7 +67,7 @@ class FSDMPPlanner(LearnedPlanner):
         from fsdbench.diffusion.function_space import FunctionSpaceDiffusion
         from fsdbench.diffusion.training import TrainConfig, train
         from fsdbench.registry import get_env
-        from fsdbench.runtime import git_commit, package_versions, torch_setup
+        from fsdbench.runtime import torch_setup
 
         torch_setup()
         env = get_env(env_name)
@@ -84,22 +84,19 @@ class FSDMPPlanner(LearnedPlanner):
         torch.manual_seed(tcfg.seed)  # the initial weights depend on the seed only
         model = FunctionSpaceDiffusion(env.robot.dof, asdict(cfg), env.robot.q_lower.tolist(),
                                        env.robot.q_upper.tolist(), scale.tolist(), train_N=N)
-        val_mask = torch.as_tensor(split_contexts(data.context, seed=tcfg.seed))
         full = {"b0": b_raw / scale, "q_s": q_s, "q_g": q_g}
-        train_data = {k: v[~val_mask] for k, v in full.items()}
-        val_data = {k: v[val_mask] for k, v in full.items()}
+        train_data, val_data = split_train_val(full, data.context, tcfg.seed)
         segments = cls.segments if segments is None else segments
         if segments:
             from fsdbench.data.augment import segments as make_segments
 
+            val_mask = torch.as_tensor(split_contexts(data.context, seed=tcfg.seed))
             seg = torch.as_tensor(make_segments(x[~val_mask].numpy(), segments, cls.segment_min,
                                                 np.random.default_rng(tcfg.seed), n=N))
             sb = spectral.dst_coeffs(spectral.zero_end(seg, seg[:, 0], seg[:, -1]), cfg.modes) / scale
             train_data = {"b0": torch.cat([train_data["b0"], sb]), "q_s": torch.cat([train_data["q_s"], seg[:, 0]]),
                           "q_g": torch.cat([train_data["q_g"], seg[:, -1]])}
-        meta = {"name": f"{cls.name} {env_name}", "env": env_name, "method": cls.name,
-                "dataset_id": data.id, "dataset_dir": str(root), "train_N": N, "commit": git_commit(),
-                "versions": package_versions(), "profile": profile, "segments": segments}
+        meta = training_meta(cls.name, env_name, data, N, profile, segments=segments)
         hook = None
         if tcfg.eval_every:
             from fsdbench.evaluation.curves import validation_hook

@@ -33,7 +33,7 @@ import torch
 from torch import nn
 
 from fsdbench.errors import CorruptArtifact, UserError
-from fsdbench.learned import LearnedPlanner, model_dir, split_contexts
+from fsdbench.learned import LearnedPlanner, model_dir, split_train_val, training_meta
 from fsdbench.planner import Problem
 
 MPD_N = 64
@@ -341,7 +341,7 @@ class MPDPlanner(LearnedPlanner):
         from fsdbench.data.resample import resample
         from fsdbench.diffusion.training import train
         from fsdbench.registry import get_env
-        from fsdbench.runtime import git_commit, package_versions, torch_setup
+        from fsdbench.runtime import torch_setup
 
         torch_setup()
         N = int(N)
@@ -365,11 +365,8 @@ class MPDPlanner(LearnedPlanner):
         flat = x.reshape(-1, x.shape[-1])
         model.set_normalizer(flat.min(0).values, flat.max(0).values)  # full dataset, as the reference
         x0 = model.normalize(x).float()
-        val_mask = torch.as_tensor(split_contexts(data.context, seed=tcfg.seed))
-        train_data, val_data = {"x0": x0[~val_mask]}, {"x0": x0[val_mask]}
-        meta = {"name": f"{cls.name} {env_name} N={N}", "env": env_name, "method": cls.name,
-                "dataset_id": data.id, "dataset_dir": str(root), "train_N": N, "commit": git_commit(),
-                "versions": package_versions(), "profile": profile}
+        train_data, val_data = split_train_val({"x0": x0}, data.context, tcfg.seed)
+        meta = training_meta(cls.name, env_name, data, N, profile, name=f"{cls.name} {env_name} N={N}")
         hook = _horizon_hook(cls, env, N) if tcfg.eval_every else None
         out_dir = model_dir(cls.name, env_name, cls.tag_for({"N": N}))
         if console:

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from fsdbench.learned import LearnedPlanner, model_dir, split_contexts
+from fsdbench.learned import LearnedPlanner, model_dir, split_train_val, training_meta
 from fsdbench.planner import Problem
 from planners.mpd_spline.bspline import BSpline, fit_learnable, full_control_points, learnable_count
 
@@ -263,7 +263,7 @@ class MPDSplinePlanner(LearnedPlanner):
         from fsdbench.data import dataset as ds_mod
         from fsdbench.diffusion.training import TrainConfig, train
         from fsdbench.registry import get_env
-        from fsdbench.runtime import git_commit, package_versions, torch_setup
+        from fsdbench.runtime import torch_setup
 
         torch_setup()
         env = get_env(env_name)
@@ -287,14 +287,8 @@ class MPDSplinePlanner(LearnedPlanner):
         cp0 = model.norm_cp(torch.as_tensor(learn, dtype=torch.float32))
         ctx = model.context_input(torch.as_tensor(data.start, dtype=torch.float32),
                                   torch.as_tensor(data.goal, dtype=torch.float32))
-        val_mask = torch.as_tensor(split_contexts(data.context, seed=tcfg.seed))
-        full = {"cp0": cp0, "ctx": ctx}
-        train_data = {k: v[~val_mask] for k, v in full.items()}
-        val_data = {k: v[val_mask] for k, v in full.items()}
-        meta = {"name": f"{cls.name} {env_name}", "env": env_name, "method": cls.name, "dataset_id": data.id,
-                "dataset_dir": str(root), "train_N": int(N), "commit": git_commit(),
-                "versions": package_versions(), "profile": profile, "control_points": n_learn + 6,
-                "desired_control_points": desired, "fit_rms": fit_rms, "fit_max_abs": fit_max}
+        train_data, val_data = split_train_val({"cp0": cp0, "ctx": ctx}, data.context, tcfg.seed)
+        meta = training_meta(cls.name, env_name, data, int(N), profile, control_points=n_learn + 6, desired_control_points=desired, fit_rms=fit_rms, fit_max_abs=fit_max)
         hook = None
         if tcfg.eval_every:
             from fsdbench.evaluation.curves import validation_hook
