@@ -30,6 +30,7 @@ CHECKERS = ("exact", "mpd")
 MPD_MARGIN = 0.01
 MPD_POINTS_PER_SEGMENT = 5
 JOINT_LIMIT_TOL = 1e-6  # tolerance for float32 round-off on limits
+PANDA_CHUNK = 2048  # configurations per batch through FK and the collision tests
 
 
 @dataclass
@@ -73,7 +74,7 @@ class ValidityChecker:
         else:
             radii = torch.as_tensor(self.robot.sphere_radii, dtype=self.dtype) + self.margin
         self.radii = radii
-        self.chunk = chunk or (65_536 if self.robot.dof <= 3 else 2048)
+        self.chunk = chunk or (65_536 if self.robot.dof <= 3 else PANDA_CHUNK)
         self._grid = None
 
     @property
