@@ -87,3 +87,12 @@ def training_meta(method: str, env_name: str, data, N: int, profile: str, **extr
     return {"name": f"{method} {env_name}", "env": env_name, "method": method, "dataset_id": data.id,
             "dataset_dir": str(data.root), "train_N": int(N), "commit": git_commit(),
             "versions": package_versions(), "profile": profile, **extra}
+
+
+def curve_hook(planner_cls, env, train_config):
+    """The learning-curve hook (validation queries) when `eval_every` is set, else None."""
+    if not train_config.eval_every:
+        return None
+    from fsdbench.evaluation.curves import validation_hook
+
+    return validation_hook(planner_cls, env)

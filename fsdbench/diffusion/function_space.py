@@ -25,6 +25,7 @@ import torch
 from torch import nn
 
 from fsdbench import spectral
+from fsdbench.diffusion.normalize import to_unit
 from fsdbench.diffusion.schedules import cosine_alpha_bar, timestep_embedding
 from fsdbench.errors import UserError
 
@@ -110,7 +111,7 @@ class FunctionSpaceDiffusion(nn.Module):
         return spectral.from_zero_end(spectral.dst_synth(b * self.scale, N), q_s, q_g)
 
     def normalise_q(self, q):
-        return 2 * (q - self.q_lo) / (self.q_hi - self.q_lo).clamp_min(1e-6) - 1
+        return to_unit(q, self.q_lo, self.q_hi)
 
     def condition(self, q_s, q_g, t):
         qs, qg = self.normalise_q(q_s), self.normalise_q(q_g)

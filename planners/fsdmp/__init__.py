@@ -14,7 +14,14 @@ import numpy as np
 
 from fsdbench.diffusion.function_space import FSDConfig
 from fsdbench.diffusion.guidance import GuideConfig
-from fsdbench.learned import LearnedPlanner, model_dir, split_contexts, split_train_val, training_meta
+from fsdbench.learned import (
+    LearnedPlanner,
+    curve_hook,
+    model_dir,
+    split_contexts,
+    split_train_val,
+    training_meta,
+)
 from fsdbench.planner import Problem
 
 
@@ -97,11 +104,7 @@ class FSDMPPlanner(LearnedPlanner):
             train_data = {"b0": torch.cat([train_data["b0"], sb]), "q_s": torch.cat([train_data["q_s"], seg[:, 0]]),
                           "q_g": torch.cat([train_data["q_g"], seg[:, -1]])}
         meta = training_meta(cls.name, env_name, data, N, profile, segments=segments)
-        hook = None
-        if tcfg.eval_every:
-            from fsdbench.evaluation.curves import validation_hook
-
-            hook = validation_hook(cls, env)
+        hook = curve_hook(cls, env, tcfg)
         out_dir = model_dir(cls.name, env_name)
         if console:
             console.print(f"{cls.name} on {env_name}: {len(train_data['b0'])} train / {len(val_data['b0'])} val "

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from fsdbench.diffusion.normalize import from_unit, to_unit
 from fsdbench.errors import CorruptArtifact, UserError
 from fsdbench.learned import LearnedPlanner, model_dir, split_train_val, training_meta
 from fsdbench.planner import Problem
@@ -118,12 +119,10 @@ class MPDDiffusion(nn.Module):
         self.x_hi.copy_(hi)
 
     def normalize(self, x):
-        return 2 * (x - self.x_lo) / (self.x_hi - self.x_lo) - 1
+        return to_unit(x, self.x_lo, self.x_hi)
 
     def unnormalize(self, x, clip: bool = True):
-        if clip:
-            x = x.clamp(-1.0, 1.0)
-        return (x + 1) / 2 * (self.x_hi - self.x_lo) + self.x_lo
+        return from_unit(x, self.x_lo, self.x_hi, clip)
 
     def conditions(self, q_s, q_g):
         """Normalised hard conditions [B, 2·dof] for start and goal (zero velocity)."""

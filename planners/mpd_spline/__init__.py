@@ -32,7 +32,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from fsdbench.learned import LearnedPlanner, model_dir, split_train_val, training_meta
+from fsdbench.diffusion.normalize import from_unit, to_unit
+from fsdbench.learned import LearnedPlanner, curve_hook, model_dir, split_train_val, training_meta
 from fsdbench.planner import Problem
 from planners.mpd_spline.bspline import BSpline, fit_learnable, full_control_points, learnable_count
 
@@ -102,16 +103,13 @@ class MPDSplineDiffusion(nn.Module):
             hi_buf.copy_(torch.maximum(f32(hi), f32(lo) + 1e-6))
 
     def norm_cp(self, cp):
-        return 2 * (cp - self.cp_lo) / (self.cp_hi - self.cp_lo) - 1
+        return to_unit(cp, self.cp_lo, self.cp_hi)
 
     def unnorm_cp(self, x, clip: bool = True):
-        if clip:
-            x = x.clamp(-1.0, 1.0)
-        return (x + 1) / 2 * (self.cp_hi - self.cp_lo) + self.cp_lo
+        return from_unit(x, self.cp_lo, self.cp_hi, clip)
 
     def context_input(self, q_s, q_g):
-        n = lambda q: 2 * (q - self.q_lo) / (self.q_hi - self.q_lo) - 1  # noqa: E731
-        return torch.cat([n(q_s), n(q_g)], dim=-1)
+        return torch.cat([to_unit(q_s, self.q_lo, self.q_hi), to_unit(q_g, self.q_lo, self.q_hi)], dim=-1)
 
     # network -----------------------------------------------------------------------------------
     def eps(self, x, t, ctx_emb):
@@ -289,11 +287,7 @@ class MPDSplinePlanner(LearnedPlanner):
                                   torch.as_tensor(data.goal, dtype=torch.float32))
         train_data, val_data = split_train_val({"cp0": cp0, "ctx": ctx}, data.context, tcfg.seed)
         meta = training_meta(cls.name, env_name, data, int(N), profile, control_points=n_learn + 6, desired_control_points=desired, fit_rms=fit_rms, fit_max_abs=fit_max)
-        hook = None
-        if tcfg.eval_every:
-            from fsdbench.evaluation.curves import validation_hook
-
-            hook = validation_hook(cls, env)
+        hook = curve_hook(cls, env, tcfg)
         out_dir = model_dir(cls.name, env_name)
         if console:
             console.print(f"{cls.name} on {env_name}: {n_learn + 6} control points ({n_learn} learnable, degree "
