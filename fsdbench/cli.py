@@ -287,6 +287,8 @@ def plan(method: str = typer.Option(..., "--method"), env: str = typer.Option(..
          N: int = typer.Option(64, "--N"), samples: int = typer.Option(100, "--samples"),
          guide: bool = typer.Option(None, "--guide/--no-guide", help="default: guided in 'extra', prior in 'train'"),
          seed: int = typer.Option(0, "--seed"),
+         sampling_steps: int = typer.Option(None, "--sampling-steps",
+                                            help="denoising steps of fsdmp (and its variants) or mpd-spline (default: theirs)"),
          out: Path = typer.Option(None, "--out", help="write the samples [samples, N, dof] to this .npy"),
          workdir: Path = WorkdirOpt):
     """Plan one query; print the valid count (validity checker) and the planning time."""
@@ -317,7 +319,9 @@ def plan(method: str = typer.Option(..., "--method"), env: str = typer.Option(..
     else:
         raise UserError("give --start and --goal, or --query K")
     problem = Problem(e, setting, np.array(q_s), np.array(q_g))
-    planner = cls(e, seed=seed)
+    if sampling_steps is not None and sampling_steps < 1:
+        raise UserError("--sampling-steps must be at least 1")
+    planner = cls(e, seed=seed, **({"steps": sampling_steps} if sampling_steps else {}))
     planner.check_N(N)
     guided = (setting == "extra") if guide is None else guide
     if getattr(planner, "learned", False):

@@ -146,3 +146,17 @@ def test_bad_model_settings():
         FunctionSpaceDiffusion(2, asdict(FSDConfig(modes=40)), [-1, -1], [1, 1], train_N=32)
     with pytest.raises(UserError):
         spectral.grid(2)
+
+
+def test_model_rebuilds_from_init_args():
+    """A checkpoint holds init_args + state_dict; the fixed Fourier-feature matrix is rebuilt from
+    the config, so the rebuilt model predicts exactly what the original did."""
+    torch.manual_seed(0)
+    m = _model(fourier_features=8)
+    again = FunctionSpaceDiffusion(**m.init_args).eval()
+    again.load_state_dict(m.state_dict())
+    b, q = torch.randn(3, 8, 2), torch.rand(3, 2) * 2 - 1
+    t = torch.full((3,), 0.3)
+    with torch.no_grad():
+        for x, y in zip(m.predict(b, t, q, -q, 64), again.predict(b, t, q, -q, 64), strict=True):
+            assert torch.equal(x, y)

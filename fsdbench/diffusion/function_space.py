@@ -52,6 +52,13 @@ class FSDConfig:
     # j < pos_features: pointwise in τ, so resolution-free; lets the operator represent the fixed
     # obstacle layout as a function of position
     pos_features: int = 4  # 1500-step probe (simple2d, 500 contexts, val queries): 13.3% valid with 4 or 6, 7.5% with 0
+    # random Fourier features sin/cos(2π B x) of the whole normalised configuration (B ~ N(0, σ²),
+    # fixed by a seed, saved with the model): joint in all coordinates, so one feature can pick out a
+    # region of C-space (an obstacle) without the network having to build products of octaves
+    # 2000-step probes (simple2d, val queries 20 x 20, η = 1 sampler, 25 / 50 steps): none 24 / 24 %,
+    # 64 features σ=1 38 / 44 %, σ=2 36 / 42 %, σ=4 23 / 25 %, 128 features σ=2 38 / 44 %
+    fourier_features: int = 128
+    fourier_scale: float = 2.0
 
     def __post_init__(self):
         if self.target not in TARGETS:
@@ -83,7 +90,11 @@ class FunctionSpaceDiffusion(nn.Module):
         self.register_buffer("scale", torch.ones(dof) if scale is None else torch.tensor(scale, dtype=torch.float32))
         self.register_buffer("xi_std", self.prior.sine_variances().sqrt().float())  # [K]
         cond_dim = 2 * dof + self.cfg.time_embed
-        in_ch = 2 * dof * (1 + self.cfg.pos_features)  # x̃_t, absolute x_t (normalised), features
+        in_ch = 2 * dof * (1 + self.cfg.pos_features) + 2 * self.cfg.fourier_features
+        g = torch.Generator().manual_seed(1234)
+        self.register_buffer("fourier_B", self.cfg.fourier_scale * torch.randn(dof, self.cfg.fourier_features,
+                                                                                generator=g),
+                             persistent=False)  # rebuilt from the config and the fixed seed
         if self.cfg.backbone == "unet":
             from fsdbench.nn.unet import TemporalUNet
 
@@ -126,6 +137,9 @@ class FunctionSpaceDiffusion(nn.Module):
         feats = [x_in, x_abs]
         for j in range(self.cfg.pos_features):
             feats += [torch.sin((2 ** j) * torch.pi * x_abs), torch.cos((2 ** j) * torch.pi * x_abs)]
+        if self.cfg.fourier_features:
+            proj = (2 * torch.pi) * (x_abs @ self.fourier_B)
+            feats += [torch.sin(proj), torch.cos(proj)]
         return torch.cat(feats, dim=-1)
 
     def predict(self, b_t, t, q_s, q_g, N: int):

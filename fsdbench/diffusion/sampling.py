@@ -29,6 +29,8 @@ def ddim_sample(model, q_s: torch.Tensor, q_g: torch.Tensor, N: int, steps: int 
     """Samples [B, N, dof] for conditions q_s, q_g [B, dof]; endpoints exact.
 
     Step t → s (per mode k): b_s = √α_k(s) b̂₀ + √(1−α_k(s)) (√(1−η²) ξ̂ + η z), z ~ N(0, F⁻¹C).
+    η = 0 is deterministic DDIM; η = 1 (the planners' default) discards ξ̂ and re-noises b̂₀ to the
+    level of s, which corrects the model's errors of earlier steps instead of carrying them along.
     With guidance, b̂₀ takes `inner_steps` preconditioned gradient steps before the update when
     t is in the last `start_fraction` of the chain, and `extra_steps` more at the end.
     """

@@ -31,7 +31,10 @@ class FSDMPPlanner(LearnedPlanner):
     model_overrides: dict = {}
     #: sampling defaults (chosen on validation queries; README "FSD-MP defaults")
     ddim_steps = 25
-    eta = 0.0
+    # η = 1 re-noises from x̂₀ at every step (fsdbench.diffusion.sampling). On the 15k-step simple2d
+    # model (val queries 20 x 20): η = 0 34 %, η = 0.5 32 %, η = 1 46 % (25 steps) / 53 % (50 steps);
+    # the textbook DDPM variance instead gave 35 % / 38 %
+    eta = 1.0
     #: sub-trajectory augmentation (fsdbench.data.augment): segments per training trajectory
     segments = 0  # 1500-step probe (500 contexts): 3 segments per trajectory gave 10.8% valid vs 13.3% without
     segment_min = 0.4
