@@ -69,7 +69,14 @@ class LearnedPlanner(Planner):
     @property
     def checkpoint_info(self) -> dict:
         self.load()
-        return {k: self._ckpt.get(k) for k in ("step", "dataset_id", "train_seconds", "val_loss")}
+        info = {k: self._ckpt.get(k) for k in ("step", "dataset_id", "train_seconds", "val_loss")}
+        return {**info, "checkpoint_id": self.checkpoint_id}
+
+    @property
+    def checkpoint_id(self) -> str:
+        """The first 16 hex digits of the loaded checkpoint's SHA-256 (its identity in the results store)."""
+        self.load()
+        return self._ckpt["sha256"][:16]
 
 
 def split_train_val(full: dict, context: np.ndarray, seed: int) -> tuple[dict, dict]:

@@ -118,3 +118,15 @@ def test_reproduce_smoke_end_to_end(workdir, tmp_path):
     assert set(rows.method) == {"fsdmp", "mpd"}
     assert set(rows[rows.method == "mpd"].N) == {64}  # MPD is refused at N=1024 ("--" in the table)
     assert (out / "README.md").read_text().count("fsdbench ") >= 3
+
+
+def test_rows_of_another_checkpoint_are_redone(tmp_path):
+    """A retrained model's evaluation must not reuse rows produced by the previous checkpoint."""
+    store = ResultStore(tmp_path / "s")
+    key = ("simple2d", "train", "fsdmp", 64, 0)
+    store.write(dict(zip(("env", "setting", "method", "N", "query"), key, strict=True), checkpoint_id="aaaa",
+                     valid=1.0))
+    assert store.has(*key, checkpoint="aaaa")
+    assert not store.has(*key, checkpoint="bbbb")
+    assert not store.has(*key)  # a row from a checkpoint is not a checkpoint-free planner's row
+    assert not store.has("simple2d", "train", "fsdmp", 64, 1, checkpoint="aaaa")

@@ -48,10 +48,14 @@ def load_checkpoint(path: Path) -> dict:
     if not path.exists():
         raise UserError(f"checkpoint not found: {path}")
     data = path.read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
     side = path.with_suffix(path.suffix + ".sha256")
-    if side.exists() and side.read_text().strip() != hashlib.sha256(data).hexdigest():
+    if side.exists() and side.read_text().strip() != digest:
         raise CorruptArtifact(f"checkpoint {path} fails its checksum (truncated or modified)")
     try:
-        return torch.load(io.BytesIO(data), map_location="cpu", weights_only=False)
+        payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=False)
     except Exception as exc:
         raise CorruptArtifact(f"checkpoint {path} is unreadable ({type(exc).__name__})") from None
+    if isinstance(payload, dict):
+        payload["sha256"] = digest  # the identity of exactly these bytes (results rows cite it)
+    return payload

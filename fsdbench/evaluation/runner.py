@@ -80,10 +80,6 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
                         if not planner.supports(N):
                             notes.append(f"{label}: skipped ({method} does not support N={N}; table shows --)")
                             continue
-                        todo = [q for q in mine if not store.has(env_name, setting, method, N, q)]
-                        skipped += len(mine) - len(todo)
-                        if not todo:
-                            continue
                         if spec.paper_cells_only and (method, N) in NOT_APPLICABLE:
                             notes.append(f"{label}: skipped (the paper's table has no such cell)")
                             continue
@@ -96,6 +92,11 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
                             continue
                         info = getattr(planner, "checkpoint_info", {}) if getattr(planner, "learned", False) else {}
                         info = info or {}
+                        ckpt = info.get("checkpoint_id")
+                        todo = [q for q in mine if not store.has(env_name, setting, method, N, q, checkpoint=ckpt)]
+                        skipped += len(mine) - len(todo)
+                        if not todo:
+                            continue
                         task = bar.add_task(label, total=len(todo), valid="-")
                         vals = []
                         for q in todo:
@@ -112,7 +113,8 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
                                    "guided": guide, "plan_seconds": plan_s, "check_seconds": check_s,
                                    "checker": spec.checker, "seed": spec.seed, "profile": spec.profile,
                                    "commit": commit, "host": host, "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                                   "checkpoint_step": info.get("step"), "dataset_id": info.get("dataset_id")}
+                                   "checkpoint_step": info.get("step"), "checkpoint_id": ckpt,
+                                   "dataset_id": info.get("dataset_id")}
                             store.write(row)
                             written += 1
                             vals.append(row["valid"])

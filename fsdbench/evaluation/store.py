@@ -1,7 +1,8 @@
 """Results store: one row per (env, setting, method, N, query).
 
 Each row is its own small JSON file, written atomically (write, rename), under
-<store>/<env>/<setting>/<method>/N<N>/q<query>.json. Re-running skips rows that exist; an
+<store>/<env>/<setting>/<method>/N<N>/q<query>.json. Re-running skips rows that exist and came
+from the same checkpoint (a retrained model's rows are redone, never mixed with stale ones); an
 interrupted run loses only the query in flight; concurrent runs never write the same temporary
 file, and a row written twice has the same content. Shards of one evaluation write disjoint rows,
 so copying their stores together gives the store of one unsharded run. `rows()` reads everything
@@ -23,8 +24,15 @@ class ResultStore:
     def row_path(self, env: str, setting: str, method: str, N: int, query: int) -> Path:
         return self.root / env / setting / method / f"N{N}" / f"q{query:04d}.json"
 
-    def has(self, *key) -> bool:
-        return self.row_path(*key).exists()
+    def has(self, env: str, setting: str, method: str, N: int, query: int, checkpoint: str | None = None) -> bool:
+        """Whether the row exists and was produced by `checkpoint` (None: a planner without one)."""
+        p = self.row_path(env, setting, method, N, query)
+        if not p.exists():
+            return False
+        try:
+            return json.loads(p.read_text()).get("checkpoint_id") == checkpoint
+        except (json.JSONDecodeError, OSError):
+            return False  # unreadable: evaluate again (the rewrite is atomic)
 
     def write(self, row: dict) -> None:
         p = self.row_path(row["env"], row["setting"], row["method"], row["N"], row["query"])
