@@ -395,9 +395,12 @@ def table(which: str = typer.Option("all", "--which", help="benchmark | ablation
         raise UserError(f"unknown table '{which}'; valid: benchmark, ablation, all")
     if fmt not in ("md", "csv", "latex"):
         raise UserError(f"unknown format '{fmt}'; valid: md, csv, latex")
-    from fsdbench.evaluation.tables import render
+    from fsdbench.evaluation.tables import mixed_checkpoints, render
 
-    text = render(_store(store).rows(), which, fmt, vs_paper)
+    rows = _store(store).rows()
+    for line in mixed_checkpoints(rows):  # stderr, so the table on stdout stays clean
+        typer.echo(f"warning: {line}; re-run `fsdbench eval` for that cell", err=True)
+    text = render(rows, which, fmt, vs_paper)
     if out:
         from fsdbench.data.storage import atomic_write_bytes
 

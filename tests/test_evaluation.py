@@ -130,3 +130,12 @@ def test_rows_of_another_checkpoint_are_redone(tmp_path):
     assert not store.has(*key, checkpoint="bbbb")
     assert not store.has(*key)  # a row from a checkpoint is not a checkpoint-free planner's row
     assert not store.has("simple2d", "train", "fsdmp", 64, 1, checkpoint="aaaa")
+
+
+def test_table_flags_cells_mixing_checkpoints():
+    from fsdbench.evaluation.tables import mixed_checkpoints
+
+    rows = _hand_rows().assign(checkpoint_id="a")
+    assert mixed_checkpoints(rows) == []
+    rows.loc[(rows["method"] == "fsdmp") & (rows["N"] == 64) & (rows["query"] == 3), "checkpoint_id"] = "b"
+    assert mixed_checkpoints(rows) == ["simple2d fsdmp train N=64: rows from 2 checkpoints"]

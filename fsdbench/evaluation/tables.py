@@ -42,6 +42,15 @@ def aggregate(rows: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
+def mixed_checkpoints(rows: pd.DataFrame) -> list[str]:
+    """Cells whose rows come from more than one checkpoint (a partial re-evaluation after retraining)."""
+    if rows is None or not len(rows) or "checkpoint_id" not in rows:
+        return []
+    ids = rows.assign(checkpoint_id=rows["checkpoint_id"].fillna("none"))
+    n = ids.groupby(["env", "method", "setting", "N"])["checkpoint_id"].nunique()
+    return [f"{e} {m} {s} N={N}: rows from {k} checkpoints" for (e, m, s, N), k in n.items() if k > 1]
+
+
 def paper_tables() -> tuple[pd.DataFrame, pd.DataFrame]:
     data = resources.files("fsdbench.evaluation").joinpath("data")
     t1 = pd.read_csv(data.joinpath("paper-table1.csv").open())
