@@ -160,3 +160,37 @@ def test_model_rebuilds_from_init_args():
     with torch.no_grad():
         for x, y in zip(m.predict(b, t, q, -q, 64), again.predict(b, t, q, -q, 64), strict=True):
             assert torch.equal(x, y)
+
+
+@pytest.mark.parametrize("basis", ["dst", "fft"])
+@pytest.mark.parametrize("N", [3, 50, 64])
+def test_operator_matches_the_layer_formula(basis, N):
+    """The fused grid-major SpectralOperator equals the paper's layer written out directly:
+    u ← σ(FiLM(W u + S⁻¹(R · S(u − line)) + line)) (DST) or σ(FiLM(W u + F⁻¹(R · F u))) (FFT)."""
+    from fsdbench.nn.layers import endpoint_line
+
+    torch.manual_seed(0)
+    net = SpectralOperator(3, 2, cond_dim=5, width=8, layers=3, modes=6, projection=16, basis=basis).double()
+    for film in net.films:  # non-trivial conditioning (FiLM starts as the identity)
+        torch.nn.init.normal_(film.net[-1].weight, std=0.3)
+    x, tau, cond = torch.randn(4, N, 3, dtype=torch.float64), spectral.grid(N, torch.float64), torch.randn(4, 5,
+                                                                                                           dtype=torch.float64)
+
+    def spec_ref(conv, u):
+        if basis == "dst":
+            K = min(conv.modes, N - 2)
+            line = endpoint_line(u, tau)
+            b = torch.einsum("bkc,kcd->bkd", spectral.dst_coeffs(u - line, K), conv.weight[:K])
+            return spectral.dst_synth(b, N) + line
+        K = min(conv.modes, N // 2 + 1)
+        f = torch.fft.rfft(u, dim=1, norm="forward")[:, :K]
+        out = torch.zeros(u.shape[0], N // 2 + 1, u.shape[2], dtype=f.dtype)
+        out[:, :K] = torch.einsum("bkc,kcd->bkd", f, conv.weight[:K].to(f.dtype))
+        return torch.fft.irfft(out, n=N, dim=1, norm="forward")
+
+    with torch.no_grad():
+        u = net.lift(torch.cat([x, tau[None, :, None].expand(4, -1, 1)], dim=-1))
+        for i, (spec, w, film) in enumerate(zip(net.spectral, net.pointwise, net.films, strict=True)):
+            v = film(w(u) + spec_ref(spec, u), cond)
+            u = v if i == len(net.spectral) - 1 else net.act(v)
+        torch.testing.assert_close(net(x, tau, cond), net.project(u), rtol=1e-10, atol=1e-10)

@@ -29,9 +29,14 @@ class SpectralOperator(nn.Module):
         self.act = nn.GELU()
 
     def forward(self, x: torch.Tensor, tau: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        u = self.lift(torch.cat([x, tau[None, :, None].expand(x.shape[0], -1, 1).to(x.dtype)], dim=-1))
+        B, N, _ = x.shape
+        u = self.lift(torch.cat([x, tau[None, :, None].expand(B, -1, 1).to(x.dtype)], dim=-1))
+        u = u.transpose(0, 1).contiguous()  # grid-major [N, B, c] inside (see fsdbench.nn.layers)
+        c = u.shape[-1]
         last = len(self.spectral) - 1
         for i, (spec, w, film) in enumerate(zip(self.spectral, self.pointwise, self.films, strict=True)):
-            v = film(w(u) + spec(u, tau), cond)
+            gamma, delta = film.net(cond).chunk(2, dim=-1)  # FiLM, broadcast over the grid
+            v = torch.addmm(spec(u, tau).reshape(N * B, c), u.view(N * B, c), w.weight.t()).view(N, B, c)
+            v = torch.addcmul(delta + (1 + gamma) * w.bias, v, 1 + gamma)  # (v + bias)(1 + γ) + δ
             u = v if i == last else self.act(v)
-        return self.project(u)
+        return self.project(u).transpose(0, 1)

@@ -29,11 +29,16 @@ def endpoint_line(u: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
     return (1 - t) * u[:, :1, :] + t * u[:, -1:, :]
 
 
+# The spectral layers below take features grid-major, u [N, B, c] (contiguous), so that u.view(N, B·c)
+# is a plain matrix: analysis, synthesis and the endpoint line are then single GEMMs with no copies
+# (SpectralOperator keeps this layout through all its layers).
+
 class DSTSpectralConv(nn.Module):
-    """S⁻¹(R · S u) with a real kernel R ∈ R^{K×c×c} on the first K sine modes.
+    """S⁻¹(R · S(u − line)) + line with a real kernel R ∈ R^{K×c×c} on the first K sine modes.
 
     Features with nonzero endpoints are zero-end projected before S and the line is added back
-    after S⁻¹ (paper §IV-C), so the layer is defined for any function and any N.
+    after S⁻¹ (paper §IV-C), so the layer is defined for any function and any N. The projection is
+    folded into the analysis matrix (`spectral.zero_end_analysis_matrix`).
     """
 
     def __init__(self, channels: int, modes: int):
@@ -43,12 +48,16 @@ class DSTSpectralConv(nn.Module):
         self.weight = nn.Parameter(scale * torch.randn(modes, channels, channels))
 
     def forward(self, u: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-        N = u.shape[1]
+        """u [N, B, c] → [N, B, c]."""
+        N, B, c = u.shape
         K = min(self.modes, N - 2)  # modes above N−2 alias on an N-point grid
-        line = endpoint_line(u, tau)
-        b = spectral.dst_coeffs(u - line, K)  # [B, K, c]
-        b = torch.bmm(b.transpose(0, 1), self.weight[:K]).transpose(0, 1)  # per-mode c×c
-        return spectral.dst_synth(b, N) + line
+        flat = u.reshape(N, B * c)
+        b = (spectral.zero_end_analysis_matrix(N, K, u.dtype, u.device) @ flat).view(K, B, c)
+        b = torch.bmm(b, self.weight[:K]).view(K, B * c)  # per-mode c×c mixing
+        t = tau.to(u.dtype)[:, None]
+        ends = torch.cat([1 - t, t], dim=1)  # [N, 2]: the endpoint line as a matrix
+        line = ends @ flat[[0, N - 1]]
+        return torch.addmm(line, spectral.synthesis_matrix(N, K, u.dtype, u.device), b).view(N, B, c)
 
 
 class FFTSpectralConv(nn.Module):
@@ -63,10 +72,11 @@ class FFTSpectralConv(nn.Module):
         self.weight = nn.Parameter(scale * torch.randn(modes, channels, channels, dtype=torch.cfloat))
 
     def forward(self, u: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-        N = u.shape[1]
+        """u [N, B, c] → [N, B, c]."""
+        N, B, c = u.shape
         K = min(self.modes, N // 2 + 1)
-        f = torch.fft.rfft(u, dim=1, norm="forward")[:, :K]  # [B, K, c]
-        f = torch.bmm(f.transpose(0, 1), self.weight[:K]).transpose(0, 1)
-        out = torch.zeros(u.shape[0], N // 2 + 1, u.shape[2], dtype=f.dtype)
-        out[:, :K] = f
-        return torch.fft.irfft(out, n=N, dim=1, norm="forward")
+        f = torch.fft.rfft(u, dim=0, norm="forward")[:K]  # [K, B, c]
+        f = torch.bmm(f, self.weight[:K].to(f.dtype))
+        out = torch.zeros(N // 2 + 1, B, c, dtype=f.dtype)
+        out[:K] = f
+        return torch.fft.irfft(out, n=N, dim=0, norm="forward")
