@@ -28,6 +28,7 @@ from fsdbench import spectral
 from fsdbench.diffusion.normalize import to_unit
 from fsdbench.diffusion.schedules import cosine_alpha_bar, timestep_embedding
 from fsdbench.errors import UserError
+from fsdbench.nn.layers import endpoint_line
 
 TARGETS = ("x0", "v", "eps", "eps_white")
 
@@ -149,7 +150,7 @@ class FunctionSpaceDiffusion(nn.Module):
         tau = spectral.grid(N, dtype=b_t.dtype)
         out = self.net(self.net_input(b_t, q_s, q_g, tau), tau, self.condition(q_s, q_g, t))
         # the output is a function; its zero-end part's first K modes are the prediction
-        out_b = spectral.dst_coeffs(out - _line(out, tau), self.cfg.modes)
+        out_b = spectral.dst_coeffs(out - endpoint_line(out, tau), self.cfg.modes)
         sa, s1 = a_k.sqrt(), (1 - a_k).sqrt()
         if self.cfg.target == "x0":
             x0 = out_b
@@ -186,7 +187,3 @@ class FunctionSpaceDiffusion(nn.Module):
     def config_dict(self) -> dict:
         return asdict(self.cfg)
 
-
-def _line(u, tau):
-    t = tau[None, :, None]
-    return (1 - t) * u[:, :1, :] + t * u[:, -1:, :]

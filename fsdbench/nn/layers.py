@@ -1,4 +1,4 @@
-"""Small layer modules: FiLM conditioning, DST and FFT spectral convolutions (channels-last)."""
+"""Small layer modules: FiLM conditioning, the endpoint line, DST and FFT spectral convolutions."""
 
 from __future__ import annotations
 
