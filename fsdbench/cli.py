@@ -501,11 +501,31 @@ def demo():
     demo_mod.run(_console())
 
 
+#: options of `fsdbench eval` that take several space-separated values (`--N 64 1024`)
+MULTI_VALUE_OPTIONS = {"eval": ("--N",)}
+
+
+def expand_multi_values(argv: list[str]) -> list[str]:
+    """`eval --N 64 1024` → `eval --N 64 --N 1024` (Click options take one value per occurrence)."""
+    command = next((a for a in argv if not a.startswith("-")), None)
+    options = MULTI_VALUE_OPTIONS.get(command, ())
+    out, current = [], None
+    for a in argv:
+        if a in options:
+            current = a
+        elif current and not a.startswith("-") and out and out[-1] != current:
+            out.append(current)  # a further value of the same option
+        elif a.startswith("-"):
+            current = None
+        out.append(a)
+    return out
+
+
 def main():
     """Entry point: user mistakes become one line on stderr and exit code 2, never a traceback.
     Usage errors (unknown option, missing argument) are reported by Typer with exit code 2."""
     try:
-        app()
+        app(args=expand_multi_values(sys.argv[1:]))
     except UserError as exc:
         typer.echo(f"error: {exc}", err=True)
         sys.exit(2)

@@ -51,6 +51,9 @@ COMMANDS: dict[str, tuple[list[str], bool]] = {
     "check-single": (["check", "--env", "simple2d", "--setting", "train", "{data}/single.npy", "--json"], False),
     "plan-linear": (["plan", "--method", "linear", "--env", "simple2d", "--start", "-0.9,-0.9",
                      "--goal", "0.9,0.9", "--N", "64", "--samples", "3", "--out", "{data}/Z.npy"], False),
+    "eval-space-separated-N": (["eval", "--env", "simple2d", "--methods", "linear", "--N", "64", "1024",
+                                "--setting", "train", "--queries", "2", "--samples", "2",
+                                "--store", "{data}/store"], False),
     "bad-env": (["show", "--env", "nope"], False),
     "bad-setting": (["show", "--env", "simple2d", "--setting", "bogus"], False),
     "bad-robot": (["fk", "--robot", "bogus", "--q", "1"], False),
@@ -294,6 +297,13 @@ def test_plan_linear(cli):
     assert z.shape == (3, 64, 2)
     assert np.array_equal(z[:, 0], np.full((3, 2), -0.9))
     assert np.array_equal(z[:, -1], np.full((3, 2), 0.9))
+
+
+@uses("eval-space-separated-N")
+def test_eval_takes_space_separated_resolutions(cli):
+    """`fsdbench eval --N 64 1024` (the documented usage) evaluates both resolutions."""
+    ok(cli("eval-space-separated-N"))
+    assert sorted(p.name for p in (cli.data / "store/simple2d/train/linear").iterdir()) == ["N1024", "N64"]
 
 
 # ---- user mistakes: exit code 2, one line on stderr ---------------------------------------------------
