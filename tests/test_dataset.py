@@ -111,3 +111,16 @@ def test_segments_are_exact_sub_paths():
     for i, s in enumerate(seg):
         d = np.linalg.norm(fine[i // 3][:, None, :] - s[None], axis=-1).min(axis=0)
         assert d.max() < 0.01
+
+
+def test_augmented_paths_reverse_then_segment():
+    from fsdbench.data.augment import augmented_paths
+
+    rng = np.random.default_rng(0)
+    trajs = np.cumsum(rng.normal(size=(4, 64, 2)), axis=1)
+    rev = augmented_paths(trajs, True, 0, 0.4, rng)
+    np.testing.assert_array_equal(rev, trajs[:, ::-1])  # x(1 − τ): same points, ends swapped
+    both = augmented_paths(trajs, True, 2, 1.0, np.random.default_rng(1))
+    assert both.shape == (4 + 2 * 8, 64, 2)  # the reversed copies, then 2 segments of all 8 paths
+    np.testing.assert_allclose(both[4::2], np.concatenate([trajs, trajs[:, ::-1]]), atol=1e-12)
+    assert augmented_paths(trajs, False, 0, 0.4, rng).shape == (0, 64, 2)

@@ -1,4 +1,5 @@
-"""Sub-trajectory augmentation: every segment of a valid path is a valid path between its own ends.
+"""Path augmentation: every segment of a valid path, and the path run backwards, is a valid path
+between its own ends.
 
 A trajectory is a function of τ, so the segment τ ∈ [a, b] re-parameterised to [0, 1] is evaluated
 exactly by the dataset's cubic interpolant at N points. Segments add start–goal pairs everywhere
@@ -37,3 +38,15 @@ def segments(trajs: np.ndarray, per_trajectory: int, min_fraction: float, rng: n
         cc = c[:, piece, rows]  # [4, B, n, dof]
         out[:, j] = ((cc[0] * x + cc[1]) * x + cc[2]) * x + cc[3]
     return out.reshape(B * per_trajectory, n, -1).astype(trajs.dtype)
+
+
+def augmented_paths(paths: np.ndarray, reverse: bool, per_trajectory: int, min_fraction: float,
+                    rng: np.random.Generator) -> np.ndarray:
+    """Extra training paths [M, n, dof] for the paths [B, n, dof] (the originals not included): the
+    time-reversed copies x(1 − τ) when `reverse`, then `per_trajectory` segments of every path
+    (reversed ones too)."""
+    pool = np.concatenate([paths, paths[:, ::-1]]) if reverse else paths
+    extra = [pool[len(paths):]]
+    if per_trajectory:
+        extra.append(segments(pool, per_trajectory, min_fraction, rng))
+    return np.ascontiguousarray(np.concatenate(extra))

@@ -38,6 +38,8 @@ class FSDMPPlanner(LearnedPlanner):
     #: sub-trajectory augmentation (fsdbench.data.augment): segments per training trajectory
     segments = 0  # 1500-step probe (500 contexts): 3 segments per trajectory gave 10.8% valid vs 13.3% without
     segment_min = 0.4
+    #: time-reversal augmentation: x(1 − τ) is a valid path from q_g to q_s (doubles the contexts)
+    reverse = False
 
     @classmethod
     def model_config(cls, **overrides) -> FSDConfig:
@@ -69,7 +71,8 @@ class FSDMPPlanner(LearnedPlanner):
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = 64,
               console=None, progress: bool = True, eval_every: int | None = None,
               dataset_profile: str | None = None, seed: int | None = None, stop_at_step: int | None = None,
-              time_budget: float | None = None, segments: int | None = None, **model_overrides):
+              time_budget: float | None = None, segments: int | None = None, reverse: bool | None = None,
+              **model_overrides):
         import torch
 
         from fsdbench import spectral
@@ -97,16 +100,17 @@ class FSDMPPlanner(LearnedPlanner):
         full = {"b0": b_raw / scale, "q_s": q_s, "q_g": q_g}
         train_data, val_data = split_train_val(full, data.context, tcfg.seed)
         segments = cls.segments if segments is None else segments
-        if segments:
-            from fsdbench.data.augment import segments as make_segments
+        reverse = cls.reverse if reverse is None else reverse
+        if segments or reverse:
+            from fsdbench.data.augment import augmented_paths
 
-            val_mask = torch.as_tensor(split_contexts(data.context, seed=tcfg.seed))
-            seg = torch.as_tensor(make_segments(x[~val_mask].numpy(), segments, cls.segment_min,
-                                                np.random.default_rng(tcfg.seed), n=N))
-            sb = spectral.dst_coeffs(spectral.zero_end(seg, seg[:, 0], seg[:, -1]), cfg.modes) / scale
-            train_data = {"b0": torch.cat([train_data["b0"], sb]), "q_s": torch.cat([train_data["q_s"], seg[:, 0]]),
-                          "q_g": torch.cat([train_data["q_g"], seg[:, -1]])}
-        meta = training_meta(cls.name, env_name, data, N, profile, segments=segments)
+            val_mask = split_contexts(data.context, seed=tcfg.seed)
+            aug = torch.as_tensor(augmented_paths(x[~torch.as_tensor(val_mask)].numpy(), reverse, segments,
+                                                  cls.segment_min, np.random.default_rng(tcfg.seed)))
+            ab = spectral.dst_coeffs(spectral.zero_end(aug, aug[:, 0], aug[:, -1]), cfg.modes) / scale
+            train_data = {"b0": torch.cat([train_data["b0"], ab]), "q_s": torch.cat([train_data["q_s"], aug[:, 0]]),
+                          "q_g": torch.cat([train_data["q_g"], aug[:, -1]])}
+        meta = training_meta(cls.name, env_name, data, N, profile, segments=segments, reverse=reverse)
         hook = curve_hook(cls, env, tcfg)
         out_dir = model_dir(cls.name, env_name)
         if console:
