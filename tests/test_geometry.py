@@ -106,6 +106,26 @@ def test_sdf_gradient_is_unit_outside():
     np.testing.assert_allclose(p.grad.norm(dim=-1).numpy(), 1.0, atol=1e-12)
 
 
+@pytest.mark.parametrize("name", ["warehouse", "spheres3d", "dense2d"])
+def test_differentiable_sdf_equals_the_all_obstacles_sdf(name):
+    """Under autograd, signed_distance differentiates only each point's nearest sphere and box; its
+    values and gradients equal those of the minimum over every obstacle."""
+    from fsdbench.geometry.primitives import _all_obstacles_distance
+
+    env = get_env(name)
+    obst = env.obstacles("extra").tensors(F64)
+    lo, hi = (torch.as_tensor(a) for a in env.workspace_arrays())
+    pts = lo + (hi - lo) * torch.rand(2000, len(lo), generator=torch.Generator().manual_seed(0), dtype=F64)
+    grads = []
+    for fn in (signed_distance, _all_obstacles_distance):
+        p = pts.clone().requires_grad_(True)
+        d = fn(p, obst)
+        (g,) = torch.autograd.grad((d * torch.linspace(0.5, 1.5, len(d), dtype=F64)).sum(), p)
+        grads.append((d.detach(), g))
+    torch.testing.assert_close(grads[0][0], grads[1][0], rtol=0, atol=0)
+    torch.testing.assert_close(grads[0][1], grads[1][1], rtol=0, atol=1e-12)
+
+
 # ---- DistanceGrid ----------------------------------------------------------------------------------
 def _near_surface_points(obstacles: ObstacleSet, radii: np.ndarray, n: int, rng) -> np.ndarray:
     """Points whose sphere (one of `radii`) is within ~1e-7..1e-2 of touching an obstacle: sample on

@@ -79,13 +79,40 @@ class ObstacleSet:
 
 
 def signed_distance(points, obst: dict):
-    """Signed distance [...] from `points` [..., dim] to obstacles given as tensors (see ObstacleSet.tensors)."""
+    """Signed distance [...] from `points` [..., dim] to obstacles given as tensors (see ObstacleSet.tensors).
+
+    Under autograd the nearest sphere and the nearest box of every point are found without a graph
+    and only their distances are differentiated: the same value, the same gradient (that of the
+    minimum), at a fraction of the memory and time of differentiating through every obstacle."""
+    import torch
+
+    if not (torch.is_grad_enabled() and points.requires_grad):
+        return _all_obstacles_distance(points, obst)
+    best = torch.full(points.shape[:-1], float("inf"), dtype=points.dtype, device=points.device)
+    with torch.no_grad():
+        p = points.detach()
+        near_s = _sphere_distances(p, obst).argmin(dim=-1) if obst["sphere_r"].numel() else None
+        near_b = box_sdf(p[..., None, :], obst["box_c"], obst["box_h"]).argmin(dim=-1) if obst["box_h"].numel() else None
+    if near_s is not None:
+        d = torch.linalg.vector_norm(points - obst["sphere_c"][near_s], dim=-1) - obst["sphere_r"][near_s]
+        best = torch.minimum(best, d)
+    if near_b is not None:
+        best = torch.minimum(best, box_sdf(points, obst["box_c"][near_b], obst["box_h"][near_b]))
+    return best
+
+
+def _sphere_distances(points, obst: dict):
+    import torch
+
+    return torch.linalg.vector_norm(points[..., None, :] - obst["sphere_c"], dim=-1) - obst["sphere_r"]
+
+
+def _all_obstacles_distance(points, obst: dict):
     import torch
 
     best = torch.full(points.shape[:-1], float("inf"), dtype=points.dtype, device=points.device)
     if obst["sphere_r"].numel():
-        d = torch.linalg.vector_norm(points[..., None, :] - obst["sphere_c"], dim=-1) - obst["sphere_r"]
-        best = torch.minimum(best, d.amin(dim=-1))
+        best = torch.minimum(best, _sphere_distances(points, obst).amin(dim=-1))
     if obst["box_h"].numel():
         best = torch.minimum(best, box_sdf(points[..., None, :], obst["box_c"], obst["box_h"]).amin(dim=-1))
     return best
