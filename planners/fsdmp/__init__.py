@@ -36,10 +36,14 @@ class FSDMPPlanner(LearnedPlanner):
     # the textbook DDPM variance instead gave 35 % / 38 %
     eta = 1.0
     #: sub-trajectory augmentation (fsdbench.data.augment): segments per training trajectory
-    segments = 0  # 1500-step probe (500 contexts): 3 segments per trajectory gave 10.8% valid vs 13.3% without
-    segment_min = 0.4
     #: time-reversal augmentation: x(1 − τ) is a valid path from q_g to q_s (doubles the contexts)
-    reverse = False
+    reverse = True
+    # 9000-step runs (simple2d, validation queries 20 x 20, N=64): no augmentation 54.8 %, reversal
+    # 55.0 %, reversal + 2 segments per path 62.3 % (the model fits training contexts far better than
+    # new ones, so new start-goal pairs are what it lacks; an early 1500-step probe, still
+    # under-fitting, had shown no gain from segments)
+    segments = 2
+    segment_min = 0.4
 
     @classmethod
     def model_config(cls, **overrides) -> FSDConfig:
