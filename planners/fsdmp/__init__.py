@@ -35,8 +35,8 @@ class FSDMPPlanner(LearnedPlanner):
     # model (val queries 20 x 20): η = 0 34 %, η = 0.5 32 %, η = 1 46 % (25 steps) / 53 % (50 steps);
     # the textbook DDPM variance instead gave 35 % / 38 %
     eta = 1.0
-    #: sub-trajectory augmentation (fsdbench.data.augment): segments per training trajectory
-    #: time-reversal augmentation: x(1 − τ) is a valid path from q_g to q_s (doubles the contexts)
+    #: training augmentation (fsdbench.data.augment): time reversal, x(1 − τ) being a valid path from
+    #: q_g to q_s, and `segments` random sub-paths of every path as paths between their own ends
     reverse = True
     # 9000-step runs (simple2d, validation queries 20 x 20, N=64): no augmentation 54.8 %, reversal
     # 55.0 %, reversal + 2 segments per path 62.3 % (the model fits training contexts far better than
@@ -111,7 +111,7 @@ class FSDMPPlanner(LearnedPlanner):
             val_mask = split_contexts(data.context, seed=tcfg.seed)
             aug = torch.as_tensor(augmented_paths(x[~torch.as_tensor(val_mask)].numpy(), reverse, segments,
                                                   cls.segment_min, np.random.default_rng(tcfg.seed)))
-            ab = spectral.dst_coeffs(spectral.zero_end(aug, aug[:, 0], aug[:, -1]), cfg.modes) / scale
+            ab = model.to_coeffs(aug, aug[:, 0], aug[:, -1])
             train_data = {"b0": torch.cat([train_data["b0"], ab]), "q_s": torch.cat([train_data["q_s"], aug[:, 0]]),
                           "q_g": torch.cat([train_data["q_g"], aug[:, -1]])}
         meta = training_meta(cls.name, env_name, data, N, profile, segments=segments, reverse=reverse)
