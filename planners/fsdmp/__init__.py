@@ -35,14 +35,14 @@ class FSDMPPlanner(LearnedPlanner):
     # model (val queries 20 x 20): η = 0 34 %, η = 0.5 32 %, η = 1 46 % (25 steps) / 53 % (50 steps);
     # the textbook DDPM variance instead gave 35 % / 38 %
     eta = 1.0
-    #: training augmentation (fsdbench.data.augment): time reversal, x(1 − τ) being a valid path from
-    #: q_g to q_s, and `segments` random sub-paths of every path as paths between their own ends
-    reverse = True
-    # 9000-step runs (simple2d, validation queries 20 x 20, N=64): no augmentation 54.8 %, reversal
-    # 55.0 %, reversal + 2 segments per path 62.3 % (the model fits training contexts far better than
-    # new ones, so new start-goal pairs are what it lacks; an early 1500-step probe, still
-    # under-fitting, had shown no gain from segments)
-    segments = 2
+    #: training augmentation (fsdbench.data.augment) per robot: (time reversal, segments per path).
+    #: x(1 − τ) is a valid path from q_g to q_s; a segment is a valid path between its own ends.
+    #: Chosen per environment on its validation queries (20 x 20, N=64):
+    #: - simple2d, 9000 steps: none 54.8 %, reversal 55.0 %, reversal + 2 segments 62.3 %;
+    #: - warehouse, 8000 steps: none 50 %, reversal + 2 segments 38 % (despite a lower validation loss).
+    augmentation = {"pointmass": (True, 2)}
+    reverse: bool | None = None  # None: from `augmentation`
+    segments: int | None = None
     segment_min = 0.4
 
     @classmethod
@@ -103,8 +103,9 @@ class FSDMPPlanner(LearnedPlanner):
                                        env.robot.q_upper.tolist(), scale.tolist(), train_N=N)
         full = {"b0": b_raw / scale, "q_s": q_s, "q_g": q_g}
         train_data, val_data = split_train_val(full, data.context, tcfg.seed)
-        segments = cls.segments if segments is None else segments
-        reverse = cls.reverse if reverse is None else reverse
+        default_reverse, default_segments = cls.augmentation.get(env.robot_name, (False, 0))
+        reverse = next(v for v in (reverse, cls.reverse, default_reverse) if v is not None)
+        segments = next(v for v in (segments, cls.segments, default_segments) if v is not None)
         if segments or reverse:
             from fsdbench.data.augment import augmented_paths
 
