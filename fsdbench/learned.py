@@ -66,6 +66,15 @@ class LearnedPlanner(Planner):
             self._ckpt = ck
         return self._model
 
+    def sampling_inputs(self, problem, n_samples: int):
+        """(generator seeded by the `seed` option, q_s [n, dof], q_g [n, dof]) for a batched sampler."""
+        import torch
+
+        gen = torch.Generator().manual_seed(int(self.options.get("seed", 0)))
+        q_s = torch.as_tensor(problem.q_start, dtype=torch.float32).expand(n_samples, -1).contiguous()
+        q_g = torch.as_tensor(problem.q_goal, dtype=torch.float32).expand(n_samples, -1).contiguous()
+        return gen, q_s, q_g
+
     @property
     def checkpoint_info(self) -> dict:
         self.load()

@@ -41,8 +41,6 @@ class FSDMPPlanner(LearnedPlanner):
     #: - simple2d, 9000 steps: none 54.8 %, reversal 55.0 %, reversal + 2 segments 62.3 %;
     #: - warehouse, 8000 steps: none 50 %, reversal + 2 segments 38 % (despite a lower validation loss).
     augmentation = {"pointmass": (True, 2)}
-    reverse: bool | None = None  # None: from `augmentation`
-    segments: int | None = None
     segment_min = 0.4
 
     @classmethod
@@ -53,16 +51,12 @@ class FSDMPPlanner(LearnedPlanner):
         return replace(GuideConfig(), **self.options.get("guide_overrides", {}))
 
     def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
-        import torch
-
         from fsdbench.diffusion.guidance import TrajectoryCost
         from fsdbench.diffusion.sampling import ddim_sample
 
         self.check_N(N)
         model = self.load()
-        gen = torch.Generator().manual_seed(int(self.options.get("seed", 0)))
-        q_s = torch.as_tensor(problem.q_start, dtype=torch.float32).expand(n_samples, -1).contiguous()
-        q_g = torch.as_tensor(problem.q_goal, dtype=torch.float32).expand(n_samples, -1).contiguous()
+        gen, q_s, q_g = self.sampling_inputs(problem, n_samples)
         gcfg = self.guide_config() if guide else None
         cost = TrajectoryCost(self.env, problem.setting, gcfg.margin, gcfg.smooth_weight) if guide else None
         out = ddim_sample(model, q_s, q_g, N, steps=int(self.options.get("steps", self.ddim_steps)),
@@ -104,8 +98,8 @@ class FSDMPPlanner(LearnedPlanner):
         full = {"b0": b_raw / scale, "q_s": q_s, "q_g": q_g}
         train_data, val_data = split_train_val(full, data.context, tcfg.seed)
         default_reverse, default_segments = cls.augmentation.get(env.robot_name, (False, 0))
-        reverse = next(v for v in (reverse, cls.reverse, default_reverse) if v is not None)
-        segments = next(v for v in (segments, cls.segments, default_segments) if v is not None)
+        reverse = default_reverse if reverse is None else reverse
+        segments = default_segments if segments is None else segments
         if segments or reverse:
             from fsdbench.data.augment import augmented_paths
 

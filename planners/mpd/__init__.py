@@ -309,9 +309,7 @@ class MPDPlanner(LearnedPlanner):
     def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
         self.check_N(N)
         model = self.model_for(N)
-        gen = torch.Generator().manual_seed(int(self.options.get("seed", 0)))
-        q_s = torch.as_tensor(problem.q_start, dtype=torch.float32).expand(n_samples, -1).contiguous()
-        q_g = torch.as_tensor(problem.q_goal, dtype=torch.float32).expand(n_samples, -1).contiguous()
+        gen, q_s, q_g = self.sampling_inputs(problem, n_samples)
         g = self.make_guide(problem, N) if guide else None
         out = model.sample(q_s, q_g, noise_std=float(self.options.get("noise_std", self.noise_std)),
                            n_extra=int(self.options.get("n_extra", self.n_extra)), guide=g, generator=gen)

@@ -244,9 +244,7 @@ class MPDSplinePlanner(LearnedPlanner):
     def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
         self.check_N(N)
         model = self.load()
-        gen = torch.Generator().manual_seed(int(self.options.get("seed", 0)))
-        q_s = torch.as_tensor(problem.q_start, dtype=torch.float32).expand(n_samples, -1).contiguous()
-        q_g = torch.as_tensor(problem.q_goal, dtype=torch.float32).expand(n_samples, -1).contiguous()
+        gen, q_s, q_g = self.sampling_inputs(problem, n_samples)
         out = model.sample(q_s, q_g, N, steps=int(self.options.get("steps", self.ddim_steps)),
                            eta=float(self.options.get("eta", self.eta)),
                            guide=self.make_guide(problem) if guide else None, generator=gen)
