@@ -124,3 +124,55 @@ def test_augmented_paths_reverse_then_segment():
     assert both.shape == (4 + 2 * 8, 64, 2)  # the reversed copies, then 2 segments of all 8 paths
     np.testing.assert_allclose(both[4::2], np.concatenate([trajs, trajs[:, ::-1]]), atol=1e-12)
     assert augmented_paths(trajs, False, 0, 0.4, rng).shape == (0, 64, 2)
+
+
+def _descendants(pid: int) -> set[int]:
+    """Live descendant pids of `pid` (Linux /proc)."""
+    from pathlib import Path
+
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            try:
+                kids = [int(k) for k in (task / "children").read_text().split()]
+            except OSError:
+                continue
+            out.update(kids)
+            todo.extend(kids)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    from pathlib import Path
+
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not __import__("pathlib").Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_sigterm_stops_the_workers_and_keeps_finished_contexts(workdir):
+    """Killing `fsdbench dataset` with SIGTERM ends its worker processes too (none left orphaned)
+    and what finished stays on disk for the re-run."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "fsdbench.cli", "dataset", "--env", "simple2d",
+                             "--profile", "smoke", "--contexts", "40", "--workers", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    contexts = lambda: list(workdir.glob("datasets/simple2d-*/contexts/*.npz"))  # noqa: E731
+    deadline = time.time() + 60
+    while not contexts() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert contexts(), "no context finished within 60 s"
+    kids = _descendants(proc.pid)
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=30)
+    time.sleep(1.0)
+    assert not [k for k in kids if _alive(k)]
+    assert contexts()

@@ -194,3 +194,25 @@ def test_operator_matches_the_layer_formula(basis, N):
             v = film(w(u) + spec_ref(spec, u), cond)
             u = v if i == len(net.spectral) - 1 else net.act(v)
         torch.testing.assert_close(net(x, tau, cond), net.project(u), rtol=1e-10, atol=1e-10)
+
+
+def test_clearance_features_are_the_training_obstacles_distance():
+    """The clearance inputs are tanh(d/s) of the distance from each point of the absolute noisy
+    trajectory to the training obstacles (minus the robot radius), and survive a rebuild from
+    init_args; a robot that is not a point is refused."""
+    from planners.fsdmp import training_obstacles
+
+    env = get_env("dense2d")
+    cfg = asdict(FSDConfig(modes=8, width=16, layers=2, fourier_features=0, pos_features=0,
+                           clearance_scales=(0.05, 0.2)))
+    m = FunctionSpaceDiffusion(2, cfg, [-1, -1], [1, 1], train_N=64, obstacles=training_obstacles(env))
+    again = FunctionSpaceDiffusion(**m.init_args)
+    b, q = torch.randn(3, 8, 2) * 0.1, torch.rand(3, 2) * 1.6 - 0.8
+    tau = spectral.grid(64)
+    feats = again.net_input(b, q, -q, tau)
+    x = spectral.from_zero_end(spectral.dst_synth(b, 64), q, -q, tau).double()
+    d = env.obstacles("train").sdf(x) - env.robot.sphere_radii[0]
+    for j, s in enumerate((0.05, 0.2)):
+        np.testing.assert_allclose(feats[..., 4 + j].numpy(), torch.tanh(d / s).numpy(), atol=1e-5)
+    with pytest.raises(UserError):
+        training_obstacles(get_env("spheres3d"))

@@ -187,3 +187,21 @@ def test_bad_input_raises():
         get_env("simple2d").robot.validate_q(np.array([0.0, np.nan]))
     with pytest.raises(UserError):
         get_env("simple2d").robot.validate_q(np.zeros(3))
+
+
+@pytest.mark.parametrize("env_name,setting,margin", [("dense2d", "train", 0.02), ("simple2d", "extra", 0.0),
+                                                     ("spheres3d", "train", 0.05)])
+def test_segment_valid_agrees_with_check(env_name, setting, margin):
+    """The per-edge path OMPL calls gives `check`'s verdict on the 2-waypoint path (both outcomes
+    well represented: short and long edges, some leaving the joint box)."""
+    env = get_env(env_name)
+    chk = ValidityChecker(env, setting, margin=margin)
+    rng = np.random.default_rng(3)
+    n = 1500 if env.dof == 2 else 60
+    a = env.robot.sample_uniform(n, rng)
+    step = rng.normal(size=a.shape) * rng.choice([0.02, 0.2, 1.0], size=(n, 1))
+    b = a + step
+    fast = np.array([chk.segment_valid(x, y) for x, y in zip(a, b, strict=True)])
+    ref = chk.check(np.stack([a, b], axis=1)).valid
+    assert (fast == ref).all()
+    assert 0.05 < fast.mean() < 0.95

@@ -10,9 +10,12 @@ runs all produce the same files; reading a dataset merges whatever contexts are 
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
+import signal
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -76,13 +79,6 @@ def sample_start_goal(checker, robot, rng: np.random.Generator, tries: int,
     raise UserError(f"no collision-free start-goal pair farther apart than {threshold} in {tries} tries")
 
 
-def _edge_checker(checker):
-    import torch
-
-    def edge_valid(a: np.ndarray, b: np.ndarray) -> bool:
-        return bool(checker.check(torch.as_tensor(np.stack([a, b]))[None]).valid[0])
-
-    return edge_valid
 
 
 def _state_checker(env, setting: str, margin: float, fallback):
@@ -119,7 +115,7 @@ def generate_context(env_name: str, cfg: DatasetConfig, ctx: int) -> dict:
     t = time.perf_counter()
     rrt = RRTConnectPlanner(robot.q_lower, robot.q_upper,
                             _state_checker(env, "train", robot.dataset_cutoff, cutoff),
-                            _edge_checker(cutoff), cfg.rrt_range)
+                            cutoff.segment_valid, cfg.rrt_range)
     inits, rrt_failures, rrt_seconds = [], 0, []
     for _ in range(cfg.per_context):
         res = rrt.solve(q_start, q_goal, cfg.rrt_max_iterations, cfg.rrt_time_limit)
@@ -245,7 +241,7 @@ def build(env_name: str, cfg: DatasetConfig, workers: int = 1, shard: str | None
                TextColumn("{task.fields[kept]} kept"), TextColumn("{task.fields[rate]}"),
                TimeElapsedColumn(), TimeRemainingColumn()]
     t0 = time.perf_counter()
-    with Progress(*columns, console=console, disable=not progress) as bar, \
+    with _sigterm_as_interrupt(), Progress(*columns, console=console, disable=not progress) as bar, \
             ctx_mp.Pool(workers, maxtasksperchild=1) as pool:
         task = bar.add_task(f"{env_name} contexts", total=len(jobs), kept="0/0", rate="")
         for meta in pool.imap_unordered(_worker, jobs):
@@ -255,6 +251,24 @@ def build(env_name: str, cfg: DatasetConfig, workers: int = 1, shard: str | None
             bar.update(task, advance=1, kept=f"{kept}/{generated}",
                        rate=f"{generated / el * 60:.0f} traj/min")
     return root
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM raises KeyboardInterrupt while the pool runs, so leaving the `with Pool` block
+    terminates the workers (the default handler would end the parent and orphan them)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @dataclass

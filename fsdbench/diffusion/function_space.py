@@ -60,6 +60,12 @@ class FSDConfig:
     # 64 features σ=1 38 / 44 %, σ=2 36 / 42 %, σ=4 23 / 25 %, 128 features σ=2 38 / 44 %
     fourier_features: int = 128
     fourier_scale: float = 2.0
+    # clearance features: the signed distance from each point of the absolute noisy trajectory to the
+    # training obstacles (minus the robot radius), as tanh(d/s) for s in `clearance_scales`. Still a
+    # pointwise function of the configuration, like the Fourier features, but one the network does
+    # not have to learn; only for robots whose configuration is a workspace point (the point mass).
+    # The obstacles travel in the model's init arguments. Off = the paper's inputs.
+    clearance_scales: tuple[float, ...] = ()
 
     def __post_init__(self):
         if self.target not in TARGETS:
@@ -76,11 +82,19 @@ class FunctionSpaceDiffusion(nn.Module):
     """Network + spectral prior + normalisation. Rebuilds from `init_args` (saved in checkpoints)."""
 
     def __init__(self, dof: int, config: dict, q_lower: list[float], q_upper: list[float],
-                 scale: list[float] | None = None, train_N: int = 64):
+                 scale: list[float] | None = None, train_N: int = 64, obstacles: dict | None = None):
         super().__init__()
+        config = {**config, "clearance_scales": tuple(config.get("clearance_scales", ()))}
         self.init_args = dict(dof=dof, config=dict(config), q_lower=list(q_lower), q_upper=list(q_upper),
-                              scale=None if scale is None else list(scale), train_N=train_N)
+                              scale=None if scale is None else list(scale), train_N=train_N, obstacles=obstacles)
         self.cfg = FSDConfig(**config)
+        if self.cfg.clearance_scales:
+            if obstacles is None:
+                raise UserError("clearance features need the training obstacles (and the robot radius)")
+            self._obstacles = {k: torch.tensor(v, dtype=torch.float32).reshape(-1, dof) if k != "sphere_r"
+                               else torch.tensor(v, dtype=torch.float32) for k, v in obstacles.items()
+                               if k != "robot_radius"}
+            self._robot_radius = float(obstacles["robot_radius"])
         self.dof, self.train_N = dof, train_N
         self.prior = self.cfg.prior()
         K = self.cfg.modes
@@ -91,7 +105,7 @@ class FunctionSpaceDiffusion(nn.Module):
         self.register_buffer("scale", torch.ones(dof) if scale is None else torch.tensor(scale, dtype=torch.float32))
         self.register_buffer("xi_std", self.prior.sine_variances().sqrt().float())  # [K]
         cond_dim = 2 * dof + self.cfg.time_embed
-        in_ch = 2 * dof * (1 + self.cfg.pos_features) + 2 * self.cfg.fourier_features
+        in_ch = 2 * dof * (1 + self.cfg.pos_features) + 2 * self.cfg.fourier_features + len(self.cfg.clearance_scales)
         g = torch.Generator().manual_seed(1234)
         self.register_buffer("fourier_B", self.cfg.fourier_scale * torch.randn(dof, self.cfg.fourier_features,
                                                                                 generator=g),
@@ -134,8 +148,15 @@ class FunctionSpaceDiffusion(nn.Module):
         """Pointwise input features on the grid τ: x̃_t, the absolute x_t (normalised) and its
         sin/cos octaves."""
         x_in = spectral.dst_synth(b_t, len(tau))
-        x_abs = self.normalise_q(spectral.from_zero_end(x_in * self.scale, q_s, q_g, tau))
+        x_q = spectral.from_zero_end(x_in * self.scale, q_s, q_g, tau)
+        x_abs = self.normalise_q(x_q)
         feats = [x_in, x_abs]
+        if self.cfg.clearance_scales:
+            from fsdbench.geometry.primitives import signed_distance
+
+            with torch.no_grad():  # a fixed input encoding: no gradient flows through the geometry
+                d = signed_distance(x_q.detach(), self._obstacles) - self._robot_radius
+            feats += [torch.tanh(d / s)[..., None] for s in self.cfg.clearance_scales]
         for j in range(self.cfg.pos_features):
             feats += [torch.sin((2 ** j) * torch.pi * x_abs), torch.cos((2 ** j) * torch.pi * x_abs)]
         if self.cfg.fourier_features:

@@ -76,6 +76,9 @@ def planning_times(method: str, env_name: str, Ns, samples: int = 100, repeats: 
     planner = get_planner_class(method)(env)
     if getattr(planner, "learned", False):
         planner.load()
+    # A planner that optimises each sample on its own (GPMP: one factor graph per sample) is timed on
+    # `bench_samples` samples and scaled to `samples`; the table says so.
+    timed = min(samples, int(getattr(planner, "bench_samples", samples)))
     s, g = queries.load(env, "val", 1)
     out = {}
     for guided, setting in ((False, "train"), (True, "extra")):
@@ -84,8 +87,10 @@ def planning_times(method: str, env_name: str, Ns, samples: int = 100, repeats: 
                 continue
             pr = Problem(env, setting, s[0], g[0])
             big = N >= 1024  # one timed run at large N (each takes seconds); warm-up happened at small N
-            out[(guided, N)] = _median_time(lambda pr=pr, N=N, guided=guided: planner.plan(pr, samples, N, guided),
-                                            1 if big else repeats, warmup=0 if big else 1)
+            t = _median_time(lambda pr=pr, N=N, guided=guided: planner.plan(pr, timed, N, guided),
+                             1 if big else repeats, warmup=0 if big else 1)
+            out[(guided, N)] = t * samples / timed
+    out["scaled_from"] = timed if timed < samples else None
     return out
 
 
@@ -136,7 +141,7 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
             lines.append(f"| {m} | {env} | {r['params']:,} | {r['step_ms']:.1f} | {r['gflops']:.1f} |")
     Ns = (32, 64, 128, 256, 512, 1024, 2048)
     lines += ["", f"## Planning time, 100 samples, {envs_2d} (seconds)", "",
-              "| method | guided | " + " | ".join(f"N={n}" for n in Ns) + " |", "|---|---|" + "---|" * len(Ns)]
+              "| method | setting | " + " | ".join(f"N={n}" for n in Ns) + " |", "|---|---|" + "---|" * len(Ns)]
     curves = {}
     for m in methods:
         try:
@@ -144,9 +149,10 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
         except UserError as exc:
             say(f"[yellow]skip {m}:[/] {exc}")
             continue
+        label = m if pt["scaled_from"] is None else f"{m} (timed on {pt['scaled_from']} samples, ×{100 // pt['scaled_from']})"
         for guided in (False, True):
             row = [f"{pt[(guided, n)]:.3f}" if (guided, n) in pt else "--" for n in Ns]
-            lines.append(f"| {m} | {'yes' if guided else 'no'} | " + " | ".join(row) + " |")
+            lines.append(f"| {label} | {'extra, guided' if guided else 'train, prior'} | " + " | ".join(row) + " |")
             curves[f"{m}{' guided' if guided else ''}"] = {n: pt[(guided, n)] for n in Ns if (guided, n) in pt}
     lines += ["", "## Dataset throughput", "", "| env | generated | kept | trajectories/min per worker |",
               "|---|---|---|---|"]

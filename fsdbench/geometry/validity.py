@@ -146,6 +146,48 @@ class ValidityChecker:
         idx = torch.cat([seg_traj[seg], torch.arange(B)])
         return pts, idx
 
+    def segment_valid(self, a: np.ndarray, b: np.ndarray) -> bool:
+        """Validity of the straight segment a → b: `check` on the 2-waypoint path, the same verdict.
+
+        OMPL asks for one edge at a time (tens of thousands per RRT run), where the batched torch
+        path costs ~1 ms a call in fixed overhead. For a point robot (configuration = the centre of
+        its one disc) the same steps run here in numpy: limits at the two waypoints, the points at
+        `check_step`, the analytic float32 signed distance (what the grid accelerator reproduces
+        exactly) and the workspace faces. Other robots go through `check`. Tested against `check`."""
+        a = np.asarray(a, dtype=np.float64)
+        b = np.asarray(b, dtype=np.float64)
+        if not self._point_robot or self.mode != "exact":
+            return bool(self.check(np.stack([a, b])[None]).valid[0])
+        lo, hi = self.robot.q_lower, self.robot.q_upper
+        if not ((np.stack([a, b]) >= lo - JOINT_LIMIT_TOL) & (np.stack([a, b]) <= hi + JOINT_LIMIT_TOL)).all():
+            return False
+        dq = b - a
+        n = max(1, int(np.ceil(np.sqrt((dq * dq).sum()) / self.robot.check_step)))
+        pts = np.concatenate([a + (np.arange(n, dtype=np.float64) / n)[:, None] * dq, b[None]]).astype(np.float32)
+        r = self._radius32
+        if ((pts - r < self._ws32[0]) | (pts + r > self._ws32[1])).any():
+            return False
+        o = self._obst32
+        if len(o["sphere_r"]):
+            d = np.sqrt(((pts[:, None, :] - o["sphere_c"]) ** 2).sum(-1)) - o["sphere_r"]
+            if (d < r).any():
+                return False
+        if len(o["box_h"]):
+            q = np.abs(pts[:, None, :] - o["box_c"]) - o["box_h"]
+            d = np.sqrt((np.maximum(q, 0) ** 2).sum(-1)) + np.minimum(q.max(-1), 0)
+            if (d < r).any():
+                return False
+        return True
+
+    @property
+    def _point_robot(self) -> bool:
+        if not hasattr(self, "_obst32"):
+            point = self.robot.workspace_dim == self.robot.dof and len(self.robot.sphere_radii) == 1
+            self._obst32 = {k: v.astype(np.float32) for k, v in self.obstacles.arrays().items()} if point else None
+            self._radius32 = self.radii.numpy()[0] if point else None
+            self._ws32 = tuple(w.numpy() for w in (self.ws_lo, self.ws_hi)) if point else None
+        return self._obst32 is not None
+
     def check(self, trajs) -> CheckResult:
         """Validity of trajectories [B, N, dof] or [N, dof] (numpy or torch)."""
         import torch

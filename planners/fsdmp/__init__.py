@@ -43,9 +43,14 @@ class FSDMPPlanner(LearnedPlanner):
     augmentation = {"pointmass": (True, 2)}
     segment_min = 0.4
 
+    #: model settings per robot on top of FSDConfig's defaults. Clearance features (point mass only,
+    #: see FSDConfig.clearance_scales), 2000-step probes on simple2d validation queries (20 x 100, N=64):
+    #: Fourier features alone 39.5 %, + clearance at s = 0.05, 0.2: 55.9 %
+    robot_model_defaults = {"pointmass": {"clearance_scales": (0.05, 0.2)}}
+
     @classmethod
-    def model_config(cls, **overrides) -> FSDConfig:
-        return replace(FSDConfig(), **{**cls.model_overrides, **overrides})
+    def model_config(cls, robot: str | None = None, **overrides) -> FSDConfig:
+        return replace(FSDConfig(), **{**cls.robot_model_defaults.get(robot, {}), **cls.model_overrides, **overrides})
 
     def guide_config(self) -> GuideConfig:
         return replace(GuideConfig(), **self.options.get("guide_overrides", {}))
@@ -82,7 +87,7 @@ class FSDMPPlanner(LearnedPlanner):
 
         torch_setup()
         env = get_env(env_name)
-        cfg = cls.model_config(**model_overrides)
+        cfg = cls.model_config(env.robot_name, **model_overrides)
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed)
         root = ds_mod.find(env_name, dataset_profile or profile)
         data = ds_mod.load(root)
@@ -94,7 +99,8 @@ class FSDMPPlanner(LearnedPlanner):
         scale = FunctionSpaceDiffusion.fit_scale(b_raw, prior)
         torch.manual_seed(tcfg.seed)  # the initial weights depend on the seed only
         model = FunctionSpaceDiffusion(env.robot.dof, asdict(cfg), env.robot.q_lower.tolist(),
-                                       env.robot.q_upper.tolist(), scale.tolist(), train_N=N)
+                                       env.robot.q_upper.tolist(), scale.tolist(), train_N=N,
+                                       obstacles=training_obstacles(env) if cfg.clearance_scales else None)
         full = {"b0": b_raw / scale, "q_s": q_s, "q_g": q_g}
         train_data, val_data = split_train_val(full, data.context, tcfg.seed)
         default_reverse, default_segments = cls.augmentation.get(env.robot_name, (False, 0))
@@ -118,6 +124,17 @@ class FSDMPPlanner(LearnedPlanner):
                           f"parameters; {tcfg.steps} steps -> {out_dir}")
         return train(model, train_data, val_data, tcfg, out_dir, meta, console=console, progress=progress,
                      eval_hook=hook, stop_at_step=stop_at_step, time_budget=time_budget)
+
+
+def training_obstacles(env) -> dict:
+    """The training-setting obstacles and the robot radius as plain lists (a model init argument of
+    the clearance features); the point mass only, whose configuration is its workspace position."""
+    from fsdbench.errors import UserError
+
+    if env.robot_name != "pointmass":
+        raise UserError(f"clearance features need a point robot; {env.name} has a {env.robot_name}")
+    arrays = env.obstacles("train").arrays()
+    return {**{k: v.tolist() for k, v in arrays.items()}, "robot_radius": float(env.robot.sphere_radii[0])}
 
 
 class FSDMPFNOPlanner(FSDMPPlanner):
@@ -144,10 +161,10 @@ def _bench_model(cls, env, batch: int, N: int):
 
     from fsdbench.diffusion.function_space import FunctionSpaceDiffusion
 
-    cfg = cls.model_config()
+    cfg = cls.model_config(env.robot_name)
     dof = env.robot.dof
     model = FunctionSpaceDiffusion(dof, asdict(cfg), env.robot.q_lower.tolist(), env.robot.q_upper.tolist(),
-                                   train_N=N)
+                                   train_N=N, obstacles=training_obstacles(env) if cfg.clearance_scales else None)
     g = torch.Generator().manual_seed(0)
     lo, hi = torch.as_tensor(env.robot.q_lower).float(), torch.as_tensor(env.robot.q_upper).float()
     q = lambda: lo + (hi - lo) * torch.rand(batch, dof, generator=g)  # noqa: E731

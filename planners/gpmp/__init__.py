@@ -24,6 +24,8 @@ class GPMPPlanner(Planner):
     description = "GPMP2-style GP trajectory optimisation (GTSAM factor graph) from GP-prior initialisations"
     learned = False
     supported_N = None
+    #: `fsdbench bench` times this many samples and scales to 100 (each sample is its own graph)
+    bench_samples = 10
     #: option name -> GPMPConfig field
     config_options = ("max_iters", "sigma_gp", "sigma_obst", "sigma_gp_init", "obst_eps", "optimizer",
                       "duration", "relative_error_tol", "absolute_error_tol")

@@ -317,6 +317,13 @@ class MPDPlanner(LearnedPlanner):
         out[:, 0], out[:, -1] = problem.q_start, problem.q_goal
         return out
 
+    @classmethod
+    def bench_model(cls, env, batch: int, N: int):
+        """A freshly initialised model and a synthetic normalised batch (for `fsdbench bench`)."""
+        g = torch.Generator().manual_seed(0)
+        model = MPDDiffusion(env.robot.dof, N, unet_mults(N) or (1, 2, 4))
+        return model, {"x0": torch.rand(batch, N, 2 * env.robot.dof, generator=g) * 2 - 1}
+
     # training ----------------------------------------------------------------------------------
     @classmethod
     def check_train_N(cls, env_name: str, N: int) -> None:

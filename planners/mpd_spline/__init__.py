@@ -252,6 +252,23 @@ class MPDSplinePlanner(LearnedPlanner):
         out[:, 0], out[:, -1] = problem.q_start, problem.q_goal
         return out
 
+    @staticmethod
+    def architecture(env) -> dict:
+        """Per-robot network size (mpd-splines-reference: a deeper U-Net and context MLP for the Panda)."""
+        panda = env.robot_name == "panda"
+        return dict(mults=(1, 2, 4, 8) if panda else (1, 2, 4), ctx_layers=2 if panda else 1,
+                    ctx_width=128 if panda else 32)
+
+    @classmethod
+    def bench_model(cls, env, batch: int, N: int):
+        """A freshly initialised model and a synthetic normalised batch (for `fsdbench bench`; the
+        network sees control points, so N does not change the step)."""
+        g = torch.Generator().manual_seed(0)
+        n_learn = learnable_count(default_control_points(env.name))
+        model = MPDSplineDiffusion(env.robot.dof, n_learn, **cls.architecture(env))
+        return model, {"cp0": torch.rand(batch, n_learn, env.robot.dof, generator=g) * 2 - 1,
+                       "ctx": torch.rand(batch, 2 * env.robot.dof, generator=g) * 2 - 1}
+
     @classmethod
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = 64,
               console=None, progress: bool = True, eval_every: int | None = None,
@@ -263,12 +280,9 @@ class MPDSplinePlanner(LearnedPlanner):
 
         torch_setup()
         env = get_env(env_name)
-        panda = env.robot_name == "panda"
         desired = int(model_overrides.pop("n_control_points", default_control_points(env_name)))
         n_learn = learnable_count(desired)
-        arch = dict(mults=(1, 2, 4, 8) if panda else (1, 2, 4), ctx_layers=2 if panda else 1,
-                    ctx_width=128 if panda else 32)
-        arch.update(model_overrides)
+        arch = {**cls.architecture(env), **model_overrides}
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed)
         root = ds_mod.find(env_name, dataset_profile or profile)
         data = ds_mod.load(root)
