@@ -43,10 +43,12 @@ class FSDMPPlanner(LearnedPlanner):
     augmentation = {"pointmass": (True, 2)}
     segment_min = 0.4
 
-    #: model settings per robot on top of FSDConfig's defaults. Clearance features (point mass only,
-    #: see FSDConfig.clearance_scales), 2000-step probes on simple2d validation queries (20 x 100, N=64):
-    #: Fourier features alone 39.5 %, + clearance at s = 0.05, 0.2: 55.9 %
-    robot_model_defaults = {"pointmass": {"clearance_scales": (0.05, 0.2)}}
+    #: model settings per robot on top of FSDConfig's defaults (none at present). Clearance features
+    #: (point mass only, FSDConfig.clearance_scales = (0.05, 0.2)) won early and lost nothing late, but
+    #: gained nothing either, so they stay off (the paper's inputs). simple2d validation queries, N=64:
+    #: 2000-step probes (20 x 100) 39.5 % without, 55.9 % with; full 9-10k-step augmented models
+    #: (30 x 100) 65.1 % without, 63.3 % with.
+    robot_model_defaults: dict = {}
 
     @classmethod
     def model_config(cls, robot: str | None = None, **overrides) -> FSDConfig:
