@@ -188,3 +188,12 @@ def test_gpmp_planner(N):
     planner = get_planner_class("gpmp")(env, seed=0, max_iters=20)
     out = planner.plan(Problem(env, "extra", Q_S, Q_G), 2, N)
     _check(out, 2, N, env)
+
+
+@pytest.mark.parametrize("method", ["fsdmp", "mpd", "mpd-spline"])
+def test_bench_training_step_runs_for_each_learned_planner(method):
+    """`fsdbench bench` times one optimiser step of every learned planner's freshly built model."""
+    from fsdbench.evaluation.bench import training_step
+
+    r = training_step(method, "simple2d", batch=4, repeats=1)
+    assert r["params"] > 0 and r["step_ms"] > 0 and r["gflops"] > 0
