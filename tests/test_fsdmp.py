@@ -216,3 +216,12 @@ def test_clearance_features_are_the_training_obstacles_distance():
         np.testing.assert_allclose(feats[..., 4 + j].numpy(), torch.tanh(d / s).numpy(), atol=1e-5)
     with pytest.raises(UserError):
         training_obstacles(get_env("spheres3d"))
+
+
+def test_unet_ablation_has_a_comparable_parameter_count():
+    """The paper's UNet ablation swaps the backbone at a comparable size (within 20 % here)."""
+    n = {}
+    for backbone in ("operator", "unet"):
+        m = FunctionSpaceDiffusion(2, asdict(FSDConfig(backbone=backbone)), [-1, -1], [1, 1])
+        n[backbone] = sum(p.numel() for p in m.parameters())
+    assert 0.8 < n["unet"] / n["operator"] < 1.2, n

@@ -42,6 +42,9 @@ class FSDConfig:
     time_embed: int = 64
     basis: str = "dst"  # "dst" (FSD-MP) | "fft" (FNO ablation)
     backbone: str = "operator"  # "operator" | "unet" (UNet ablation)
+    # the U-Net's base channels: 24 gives 615k parameters against the DST-FNO's 669k (point mass),
+    # the paper's "comparable parameter count" (32 would give 1.05M, `width` = 64 gave 4.0M)
+    unet_base: int = 24
     # Matérn noise C = σ²(−Δ + κ²)^(−α), σ² normalised so c_1 = 1; white=True is the ablation
     alpha: float = 1.0
     kappa: float = 3.14159
@@ -113,7 +116,7 @@ class FunctionSpaceDiffusion(nn.Module):
         if self.cfg.backbone == "unet":
             from fsdbench.nn.unet import TemporalUNet
 
-            self.net = TemporalUNet(in_ch, dof, cond_dim, base=self.cfg.width)
+            self.net = TemporalUNet(in_ch, dof, cond_dim, base=self.cfg.unet_base)
         else:
             from fsdbench.nn.fno import SpectralOperator
 
