@@ -50,5 +50,17 @@ class Planner:
             valid = "any N >= 3" if self.supported_N is None else ", ".join(map(str, self.supported_N))
             raise UserError(f"planner '{self.name}' does not support N={N}; supported: {valid}")
 
+    def settings(self, guide: bool) -> dict:
+        """Everything besides the checkpoint that shapes `plan`'s output (JSON-able); planners with
+        tuned defaults (guidance, sampler) add them, so a changed default redoes stored rows."""
+        return {"options": {k: self.options[k] for k in sorted(self.options)}}
+
+    def settings_id(self, guide: bool) -> str:
+        import hashlib
+        import json
+
+        blob = json.dumps(self.settings(guide), sort_keys=True, default=str).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
     def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
         raise NotImplementedError

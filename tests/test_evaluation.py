@@ -8,7 +8,7 @@ from fsdbench.evaluation.runner import EvalSpec, run
 from fsdbench.evaluation.store import ResultStore
 from fsdbench.evaluation.tables import aggregate, render
 from fsdbench.geometry.validity import ValidityChecker
-from fsdbench.registry import get_env
+from fsdbench.registry import get_env, get_planner_class
 
 
 def test_query_sets_fixed_and_valid(workdir):
@@ -130,6 +130,22 @@ def test_rows_of_another_checkpoint_are_redone(tmp_path):
     assert not store.has(*key, checkpoint="bbbb")
     assert not store.has(*key)  # a row from a checkpoint is not a checkpoint-free planner's row
     assert not store.has("simple2d", "train", "fsdmp", 64, 1, checkpoint="aaaa")
+
+
+def test_rows_made_with_other_planner_settings_are_redone(tmp_path):
+    """A changed sampler or guidance default (e.g. a per-environment guidance weight) redoes the
+    rows: the row records the planner's settings id, and the FSD-MP id covers the guidance config."""
+    store = ResultStore(tmp_path / "s")
+    key = ("dense2d", "extra", "fsdmp", 64, 0)
+    env = get_env("dense2d")
+    planner = get_planner_class("fsdmp")
+    now = planner(env).settings_id(True)
+    store.write(dict(zip(("env", "setting", "method", "N", "query"), key, strict=True), checkpoint_id="aaaa",
+                     settings_id=now, valid=1.0))
+    assert store.has(*key, checkpoint="aaaa", settings=now)
+    other = planner(env, guide_overrides={"weight": 7.0}).settings_id(True)
+    assert other != now and not store.has(*key, checkpoint="aaaa", settings=other)
+    assert planner(env).settings_id(False) != now  # the guidance config only matters when guided
 
 
 def test_table_flags_cells_mixing_checkpoints():

@@ -93,7 +93,9 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
                         info = getattr(planner, "checkpoint_info", {}) if getattr(planner, "learned", False) else {}
                         info = info or {}
                         ckpt = info.get("checkpoint_id")
-                        todo = [q for q in mine if not store.has(env_name, setting, method, N, q, checkpoint=ckpt)]
+                        settings_id = planner.settings_id(setting == "extra")
+                        todo = [q for q in mine if not store.has(env_name, setting, method, N, q, checkpoint=ckpt,
+                                                                 settings=settings_id)]
                         skipped += len(mine) - len(todo)
                         if not todo:
                             continue
@@ -114,6 +116,7 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
                                    "checker": spec.checker, "seed": spec.seed, "profile": spec.profile,
                                    "commit": commit, "host": host, "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
                                    "checkpoint_step": info.get("step"), "checkpoint_id": ckpt,
+                                   "settings_id": settings_id,
                                    "dataset_id": info.get("dataset_id")}
                             store.write(row)
                             written += 1

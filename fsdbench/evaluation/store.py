@@ -24,15 +24,18 @@ class ResultStore:
     def row_path(self, env: str, setting: str, method: str, N: int, query: int) -> Path:
         return self.root / env / setting / method / f"N{N}" / f"q{query:04d}.json"
 
-    def has(self, env: str, setting: str, method: str, N: int, query: int, checkpoint: str | None = None) -> bool:
-        """Whether the row exists and was produced by `checkpoint` (None: a planner without one)."""
+    def has(self, env: str, setting: str, method: str, N: int, query: int, checkpoint: str | None = None,
+            settings: str | None = None) -> bool:
+        """Whether the row exists and was produced by `checkpoint` (None: a planner without one) with
+        the planner settings `settings` (a row written before settings were recorded matches any)."""
         p = self.row_path(env, setting, method, N, query)
         if not p.exists():
             return False
         try:
-            return json.loads(p.read_text()).get("checkpoint_id") == checkpoint
+            row = json.loads(p.read_text())
         except (json.JSONDecodeError, OSError):
             return False  # unreadable: evaluate again (the rewrite is atomic)
+        return row.get("checkpoint_id") == checkpoint and row.get("settings_id", settings) == settings
 
     def write(self, row: dict) -> None:
         p = self.row_path(row["env"], row["setting"], row["method"], row["N"], row["query"])

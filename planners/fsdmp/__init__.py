@@ -54,8 +54,22 @@ class FSDMPPlanner(LearnedPlanner):
     def model_config(cls, robot: str | None = None, **overrides) -> FSDConfig:
         return replace(FSDConfig(), **{**cls.robot_model_defaults.get(robot, {}), **cls.model_overrides, **overrides})
 
+    #: guidance settings per environment on top of GuideConfig (tuned on that environment's validation
+    #: queries, extra setting, N=64). dense2d (10 queries x 50 samples, 10k-step model): weight 1 / 2 /
+    #: 4 / 10 gave 27.8 / 50.2 / 40.0 / 8.6 % valid (unguided 0.8 %): in a dense field the strong
+    #: steps that suit simple2d push samples into neighbouring obstacles.
+    env_guide_defaults = {"dense2d": {"weight": 2.0}}
+
     def guide_config(self) -> GuideConfig:
-        return replace(GuideConfig(), **self.options.get("guide_overrides", {}))
+        return replace(GuideConfig(), **{**self.env_guide_defaults.get(self.env.name, {}),
+                                         **self.options.get("guide_overrides", {})})
+
+    def settings(self, guide: bool) -> dict:
+        out = {**super().settings(guide), "steps": int(self.options.get("steps", self.ddim_steps)),
+               "eta": float(self.options.get("eta", self.eta))}
+        if guide:
+            out["guide"] = asdict(self.guide_config())
+        return out
 
     def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
         from fsdbench.diffusion.guidance import TrajectoryCost
