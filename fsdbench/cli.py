@@ -388,6 +388,8 @@ def table(which: str = typer.Option("all", "--which", help="benchmark | ablation
           fmt: str = typer.Option("md", "--format", help="md | csv | latex"),
           vs_paper: bool = typer.Option(False, "--vs-paper", help="paper figure and difference next to ours"),
           out: Path = typer.Option(None, "--out"), store: Path = typer.Option(None, "--store"),
+          queries: int = typer.Option(None, "--queries",
+                                      help="use only the first Q queries of each cell (same queries in every cell)"),
           workdir: Path = WorkdirOpt):
     """Table I (benchmark) and Table II (ablation) from the results store."""
     _set_workdir(workdir)
@@ -395,12 +397,14 @@ def table(which: str = typer.Option("all", "--which", help="benchmark | ablation
         raise UserError(f"unknown table '{which}'; valid: benchmark, ablation, all")
     if fmt not in ("md", "csv", "latex"):
         raise UserError(f"unknown format '{fmt}'; valid: md, csv, latex")
+    if queries is not None and queries < 1:
+        raise UserError(f"--queries must be at least 1, got {queries}")
     from fsdbench.evaluation.tables import mixed_checkpoints, render
 
     rows = _store(store).rows()
     for line in mixed_checkpoints(rows):  # stderr, so the table on stdout stays clean
         typer.echo(f"warning: {line}; re-run `fsdbench eval` for that cell", err=True)
-    text = render(rows, which, fmt, vs_paper)
+    text = render(rows, which, fmt, vs_paper, queries=queries)
     if out:
         from fsdbench.data.storage import atomic_write_bytes
 
@@ -433,6 +437,7 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
          env: str = typer.Option("dense2d", "--env"), method: str = typer.Option("fsdmp", "--method"),
          out: Path = typer.Option(Path("results/figures"), "--out", help="output folder"),
          store: Path = typer.Option(None, "--store"), samples: int = typer.Option(20, "--samples"),
+         queries: int = typer.Option(None, "--queries", help="ablation: only the first Q queries of each cell"),
          workdir: Path = WorkdirOpt):
     """Figures: cross-resolution samples, per-environment samples, ablation valid-vs-N, learning curves."""
     _set_workdir(workdir)
@@ -465,6 +470,8 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
         from fsdbench.evaluation.tables import ABL_METHODS, METHOD_TITLES, valid_rate_curve
 
         rows = _store(store).rows()
+        if len(rows) and queries is not None:
+            rows = rows[rows["query"] < queries]
         if len(rows):
             curves = {METHOD_TITLES[m]: valid_rate_curve(rows, env, m) for m in ABL_METHODS}
             plots.valid_vs_N_figure(curves, f"{env}: valid rate vs N (prior only)").savefig(

@@ -96,6 +96,8 @@ def test_tables_from_hand_made_store():
     assert tex.count(r"\begin{tabular}") == tex.count(r"\end{tabular}") == 2
     csv = render(rows, "benchmark", "csv")
     assert csv.splitlines()[0].startswith("env,method,setting,N,success,valid,queries,samples")
+    # only the first 9 queries: fsdmp's one failing query (q = 9) drops out of the success rate
+    assert "| Simple2D | FSD-MP | 100.0 | 90.0 | 100.0 | 80.0 |" in render(rows, "benchmark", "md", queries=9)
 
 
 def test_reproduce_smoke_end_to_end(workdir, tmp_path):

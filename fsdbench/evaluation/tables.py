@@ -134,7 +134,12 @@ def to_latex(df: pd.DataFrame, caption: str) -> str:
         " & ".join(cols) + r" \\", r"\midrule", *body, r"\bottomrule", r"\end{tabular}", r"\end{table}", ""])
 
 
-def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bool = False) -> str:
+def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bool = False,
+           queries: int | None = None) -> str:
+    """The tables as text; `queries` keeps only the first Q queries of every cell, so that cells
+    evaluated on different numbers of queries are compared on the same ones."""
+    if queries is not None and len(rows):
+        rows = rows[rows["query"] < queries]
     agg = aggregate(rows)
     parts = []
     for w in (["benchmark", "ablation"] if which == "all" else [which]):
