@@ -79,8 +79,6 @@ def sample_start_goal(checker, robot, rng: np.random.Generator, tries: int,
     raise UserError(f"no collision-free start-goal pair farther apart than {threshold} in {tries} tries")
 
 
-
-
 def _state_checker(env, setting: str, margin: float, fallback):
     try:
         from fsdbench.geometry.fcl_checker import FCLChecker
