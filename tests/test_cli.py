@@ -367,3 +367,22 @@ def test_plugin_planner_registered(cli):
     out = ok(cli("plugin-planners")).stdout
     assert {"toyplanner", "linear", "fsdmp"} <= table_first_column(out)
     assert "test-only toy planner" in out
+
+
+def test_plot_ablation_restricted_to_the_first_queries(tmp_path, monkeypatch):
+    """`fsdbench plot ablation --queries Q` draws valid rate against N from the store's first Q queries."""
+    from fsdbench.cli import main
+    from fsdbench.evaluation.store import ResultStore
+
+    store = ResultStore(tmp_path / "s")
+    for q in range(3):
+        for N in (32, 64):
+            store.write(dict(env="dense2d", setting="train", method="fsdmp", N=N, query=q, valid=0.5,
+                             success=1.0, samples=10, plan_seconds=0.1))
+    out = tmp_path / "fig"
+    monkeypatch.setattr(sys, "argv", ["fsdbench", "plot", "ablation", "--env", "dense2d", "--store",
+                                      str(tmp_path / "s"), "--queries", "2", "--out", str(out)])
+    with pytest.raises(SystemExit) as exc:
+        main()
+    assert exc.value.code == 0
+    assert (out / "ablation_dense2d.png").stat().st_size > 0
