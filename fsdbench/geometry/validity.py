@@ -76,6 +76,12 @@ class ValidityChecker:
         self.radii = radii
         self.chunk = chunk or (65_536 if self.robot.dof <= 3 else PANDA_CHUNK)
         self._grid = None
+        # segment_valid's numpy path: a robot whose configuration is the centre of its one disc
+        self._point_robot = self.robot.workspace_dim == self.robot.dof and len(self.robot.sphere_radii) == 1
+        if self._point_robot:
+            self._obst32 = {k: v.astype(np.float32) for k, v in self.obstacles.arrays().items()}
+            self._radius32 = self.radii.numpy()[0]
+            self._ws32 = (self.ws_lo.numpy(), self.ws_hi.numpy())
 
     @property
     def grid(self):
@@ -178,15 +184,6 @@ class ValidityChecker:
             if (d < r).any():
                 return False
         return True
-
-    @property
-    def _point_robot(self) -> bool:
-        if not hasattr(self, "_obst32"):
-            point = self.robot.workspace_dim == self.robot.dof and len(self.robot.sphere_radii) == 1
-            self._obst32 = {k: v.astype(np.float32) for k, v in self.obstacles.arrays().items()} if point else None
-            self._radius32 = self.radii.numpy()[0] if point else None
-            self._ws32 = tuple(w.numpy() for w in (self.ws_lo, self.ws_hi)) if point else None
-        return self._obst32 is not None
 
     def check(self, trajs) -> CheckResult:
         """Validity of trajectories [B, N, dof] or [N, dof] (numpy or torch)."""
