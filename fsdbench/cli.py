@@ -437,7 +437,7 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
          env: str = typer.Option("dense2d", "--env"), method: str = typer.Option("fsdmp", "--method"),
          out: Path = typer.Option(Path("results/figures"), "--out", help="output folder"),
          store: Path = typer.Option(None, "--store"), samples: int = typer.Option(20, "--samples"),
-         first_queries: int = typer.Option(None, "--queries", help="ablation: only the first Q queries of each cell"),
+         n_queries: int = typer.Option(None, "--queries", help="ablation: only the first Q queries of each cell"),
          workdir: Path = WorkdirOpt):
     """Figures: cross-resolution samples, per-environment samples, ablation valid-vs-N, learning curves."""
     _set_workdir(workdir)
@@ -467,11 +467,9 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
             out / f"samples_{method}_{env}.png", dpi=110)
         console.print(f"wrote {out / f'samples_{method}_{env}.png'}")
     if what in ("ablation", "all"):
-        from fsdbench.evaluation.tables import ABL_METHODS, METHOD_TITLES, valid_rate_curve
+        from fsdbench.evaluation.tables import ABL_METHODS, METHOD_TITLES, first_queries, valid_rate_curve
 
-        rows = _store(store).rows()
-        if len(rows) and first_queries is not None:
-            rows = rows[rows["query"] < first_queries]
+        rows = first_queries(_store(store).rows(), n_queries)
         if len(rows):
             curves = {METHOD_TITLES[m]: valid_rate_curve(rows, env, m) for m in ABL_METHODS}
             plots.valid_vs_N_figure(curves, f"{env}: valid rate vs N (prior only)").savefig(

@@ -134,13 +134,16 @@ def to_latex(df: pd.DataFrame, caption: str) -> str:
         " & ".join(cols) + r" \\", r"\midrule", *body, r"\bottomrule", r"\end{tabular}", r"\end{table}", ""])
 
 
+def first_queries(rows: pd.DataFrame, queries: int | None) -> pd.DataFrame:
+    """Only the first `queries` queries of every cell (None: all), so that cells evaluated on
+    different numbers of queries are compared on the same ones."""
+    return rows if queries is None or not len(rows) else rows[rows["query"] < queries]
+
+
 def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bool = False,
            queries: int | None = None) -> str:
-    """The tables as text; `queries` keeps only the first Q queries of every cell, so that cells
-    evaluated on different numbers of queries are compared on the same ones."""
-    if queries is not None and len(rows):
-        rows = rows[rows["query"] < queries]
-    agg = aggregate(rows)
+    """The tables as text, from the first `queries` queries of every cell (see `first_queries`)."""
+    agg = aggregate(first_queries(rows, queries))
     parts = []
     for w in (["benchmark", "ablation"] if which == "all" else [which]):
         if fmt == "csv":

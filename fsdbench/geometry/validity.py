@@ -164,8 +164,8 @@ class ValidityChecker:
         b = np.asarray(b, dtype=np.float64)
         if not self._point_robot or self.mode != "exact":
             return bool(self.check(np.stack([a, b])[None]).valid[0])
-        lo, hi = self.robot.q_lower, self.robot.q_upper
-        if not ((np.stack([a, b]) >= lo - JOINT_LIMIT_TOL) & (np.stack([a, b]) <= hi + JOINT_LIMIT_TOL)).all():
+        ends = np.stack([a, b])
+        if not ((ends >= self.robot.q_lower - JOINT_LIMIT_TOL) & (ends <= self.robot.q_upper + JOINT_LIMIT_TOL)).all():
             return False
         dq = b - a
         n = max(1, int(np.ceil(np.sqrt((dq * dq).sum()) / self.robot.check_step)))

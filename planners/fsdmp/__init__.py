@@ -43,16 +43,18 @@ class FSDMPPlanner(LearnedPlanner):
     augmentation = {"pointmass": (True, 2)}
     segment_min = 0.4
 
-    #: model settings per robot on top of FSDConfig's defaults (none at present). Clearance features
-    #: (point mass only, FSDConfig.clearance_scales = (0.05, 0.2)) won early and lost nothing late, but
-    #: gained nothing either, so they stay off (the paper's inputs). simple2d validation queries, N=64:
-    #: 2000-step probes (20 x 100) 39.5 % without, 55.9 % with; full 9-10k-step augmented models
-    #: (30 x 100) 65.1 % without, 63.3 % with.
-    robot_model_defaults: dict = {}
-
     @classmethod
-    def model_config(cls, robot: str | None = None, **overrides) -> FSDConfig:
-        return replace(FSDConfig(), **{**cls.robot_model_defaults.get(robot, {}), **cls.model_overrides, **overrides})
+    def model_config(cls, **overrides) -> FSDConfig:
+        return replace(FSDConfig(), **{**cls.model_overrides, **overrides})
+
+    @staticmethod
+    def new_model(env, cfg: FSDConfig, N: int, scale: list[float] | None = None):
+        """A freshly initialised FunctionSpaceDiffusion for `env` (training and `fsdbench bench`)."""
+        from fsdbench.diffusion.function_space import FunctionSpaceDiffusion
+
+        return FunctionSpaceDiffusion(env.robot.dof, asdict(cfg), env.robot.q_lower.tolist(),
+                                      env.robot.q_upper.tolist(), scale, train_N=N,
+                                      obstacles=training_obstacles(env) if cfg.clearance_scales else None)
 
     #: guidance settings per environment on top of GuideConfig (tuned on that environment's validation
     #: queries, extra setting, N=64). dense2d (10 queries x 50 samples, 10k-step model): weight 1 / 2 /
@@ -103,7 +105,7 @@ class FSDMPPlanner(LearnedPlanner):
 
         torch_setup()
         env = get_env(env_name)
-        cfg = cls.model_config(env.robot_name, **model_overrides)
+        cfg = cls.model_config(**model_overrides)
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed)
         root = ds_mod.find(env_name, dataset_profile or profile)
         data = ds_mod.load(root)
@@ -114,9 +116,7 @@ class FSDMPPlanner(LearnedPlanner):
         b_raw = spectral.dst_coeffs(spectral.zero_end(x, q_s, q_g), cfg.modes)
         scale = FunctionSpaceDiffusion.fit_scale(b_raw, prior)
         torch.manual_seed(tcfg.seed)  # the initial weights depend on the seed only
-        model = FunctionSpaceDiffusion(env.robot.dof, asdict(cfg), env.robot.q_lower.tolist(),
-                                       env.robot.q_upper.tolist(), scale.tolist(), train_N=N,
-                                       obstacles=training_obstacles(env) if cfg.clearance_scales else None)
+        model = cls.new_model(env, cfg, N, scale.tolist())
         full = {"b0": b_raw / scale, "q_s": q_s, "q_g": q_g}
         train_data, val_data = split_train_val(full, data.context, tcfg.seed)
         default_reverse, default_segments = cls.augmentation.get(env.robot_name, (False, 0))
@@ -175,12 +175,9 @@ def _bench_model(cls, env, batch: int, N: int):
     """A freshly initialised model and a synthetic batch (for `fsdbench bench`)."""
     import torch
 
-    from fsdbench.diffusion.function_space import FunctionSpaceDiffusion
-
-    cfg = cls.model_config(env.robot_name)
+    cfg = cls.model_config()
     dof = env.robot.dof
-    model = FunctionSpaceDiffusion(dof, asdict(cfg), env.robot.q_lower.tolist(), env.robot.q_upper.tolist(),
-                                   train_N=N, obstacles=training_obstacles(env) if cfg.clearance_scales else None)
+    model = cls.new_model(env, cfg, N)
     g = torch.Generator().manual_seed(0)
     lo, hi = torch.as_tensor(env.robot.q_lower).float(), torch.as_tensor(env.robot.q_upper).float()
     q = lambda: lo + (hi - lo) * torch.rand(batch, dof, generator=g)  # noqa: E731
