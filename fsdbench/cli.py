@@ -248,6 +248,8 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
           eval_every: int = typer.Option(None, "--eval-every", help="learning-curve evaluation period (steps)"),
           dataset_profile: str = typer.Option(None, "--dataset-profile", help="dataset profile (default: --profile)"),
           seed: int = typer.Option(None, "--seed"),
+          contexts: int = typer.Option(None, "--contexts",
+                                       help="train on the dataset's first K contexts (data-scaling runs)"),
           workdir: Path = WorkdirOpt):
     """Train a learned planner; re-running the same command resumes from the last checkpoint."""
     _set_workdir(workdir)
@@ -275,7 +277,7 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
             get_env(n)
     for name in names:
         path = cls.train(name, profile=profile, steps=steps, N=N, console=console, eval_every=eval_every,
-                         dataset_profile=dataset_profile, seed=seed)
+                         dataset_profile=dataset_profile, seed=seed, contexts=contexts)
         console.print(f"checkpoint: {path}")
 
 

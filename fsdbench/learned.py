@@ -96,6 +96,14 @@ def split_train_val(full: dict, context: np.ndarray, seed: int) -> tuple[dict, d
     return {k: v[~val] for k, v in full.items()}, {k: v[val] for k, v in full.items()}
 
 
+def training_dataset(env_name: str, profile: str, contexts: int | None = None):
+    """The dataset a learned planner trains on: the one of `profile`, or its first `contexts` contexts."""
+    from fsdbench.data import dataset as ds_mod
+
+    data = ds_mod.load(ds_mod.find(env_name, profile))
+    return data if contexts is None else data.first_contexts(int(contexts))
+
+
 def training_meta(method: str, env_name: str, data, N: int, profile: str, **extra) -> dict:
     """The provenance every learned planner's checkpoint carries."""
     from fsdbench.runtime import git_commit, package_versions

@@ -176,3 +176,17 @@ def test_sigterm_stops_the_workers_and_keeps_finished_contexts(workdir):
     time.sleep(1.0)
     assert not [k for k in kids if _alive(k)]
     assert contexts()
+
+
+def test_first_contexts_keeps_the_lowest_context_ids(smoke_simple2d):
+    _, root = smoke_simple2d
+    data = ds.load(root)
+    part = data.first_contexts(3)
+    assert sorted(c["context"] for c in part.contexts) == [0, 1, 2]
+    assert set(part.context.tolist()) == {0, 1, 2}
+    assert len(part.trajs) == len(part.start) == len(part.goal) == len(part.context) == (data.context < 3).sum()
+    np.testing.assert_array_equal(part.trajs, data.trajs[data.context < 3])
+    assert "3ctx" in part.id
+    for bad in (0, len(data.contexts) + 1):
+        with pytest.raises(UserError, match="--contexts must be between 1 and"):
+            data.first_contexts(bad)

@@ -17,7 +17,7 @@ import os
 import signal
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -293,6 +293,18 @@ class Dataset:
         from fsdbench.data.resample import resample
 
         return resample(self.trajs, n).astype(np.float32)
+
+    def first_contexts(self, k: int) -> Dataset:
+        """The dataset restricted to its k lowest context ids (data-scaling runs: with the same seed,
+        a dataset built with more contexts contains the smaller one)."""
+        ids = sorted(c["context"] for c in self.contexts)
+        if not 1 <= k <= len(ids):
+            raise UserError(f"--contexts must be between 1 and {len(ids)} (the contexts in {self.root.name}), got {k}")
+        keep = set(ids[:k])
+        rows = np.isin(self.context, list(keep))
+        return replace(self, trajs=self.trajs[rows], vels=self.vels[rows], start=self.start[rows],
+                       goal=self.goal[rows], context=self.context[rows],
+                       contexts=[c for c in self.contexts if c["context"] in keep])
 
     def stats(self) -> dict:
         gen = sum(c["generated"] for c in self.contexts)

@@ -102,6 +102,9 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
     wall = 0.0
     if ckpt_path.exists():
         ck = load_checkpoint(ckpt_path)
+        if ck.get("dataset_id", meta.get("dataset_id")) != meta.get("dataset_id"):
+            raise UserError(f"{ckpt_path} was trained on {ck['dataset_id']}, this run's data are "
+                            f"{meta['dataset_id']}; remove it or use another --workdir")
         if ck.get("model_class") != class_path(model) or ck.get("init_args") != model.init_args:
             raise UserError(f"{ckpt_path} belongs to a different model configuration; "
                             f"remove it or use another --workdir")

@@ -20,6 +20,7 @@ from fsdbench.learned import (
     model_dir,
     split_contexts,
     split_train_val,
+    training_dataset,
     training_meta,
 )
 from fsdbench.planner import Problem
@@ -91,13 +92,13 @@ class FSDMPPlanner(LearnedPlanner):
     @classmethod
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = 64,
               console=None, progress: bool = True, eval_every: int | None = None,
-              dataset_profile: str | None = None, seed: int | None = None, stop_at_step: int | None = None,
+              dataset_profile: str | None = None, seed: int | None = None, contexts: int | None = None,
+              stop_at_step: int | None = None,
               time_budget: float | None = None, segments: int | None = None, reverse: bool | None = None,
               **model_overrides):
         import torch
 
         from fsdbench import spectral
-        from fsdbench.data import dataset as ds_mod
         from fsdbench.diffusion.function_space import FunctionSpaceDiffusion
         from fsdbench.diffusion.training import TrainConfig, train
         from fsdbench.registry import get_env
@@ -107,8 +108,7 @@ class FSDMPPlanner(LearnedPlanner):
         env = get_env(env_name)
         cfg = cls.model_config(**model_overrides)
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed)
-        root = ds_mod.find(env_name, dataset_profile or profile)
-        data = ds_mod.load(root)
+        data = training_dataset(env_name, dataset_profile or profile, contexts)
         x = torch.as_tensor(data.at_resolution(N))
         q_s = torch.as_tensor(data.start, dtype=torch.float32)
         q_g = torch.as_tensor(data.goal, dtype=torch.float32)
@@ -136,7 +136,7 @@ class FSDMPPlanner(LearnedPlanner):
         out_dir = model_dir(cls.name, env_name)
         if console:
             console.print(f"{cls.name} on {env_name}: {len(train_data['b0'])} train / {len(val_data['b0'])} val "
-                          f"trajectories from {root.name}; {sum(p.numel() for p in model.parameters()):,} "
+                          f"trajectories from {data.id}; {sum(p.numel() for p in model.parameters()):,} "
                           f"parameters; {tcfg.steps} steps -> {out_dir}")
         return train(model, train_data, val_data, tcfg, out_dir, meta, console=console, progress=progress,
                      eval_hook=hook, stop_at_step=stop_at_step, time_budget=time_budget)

@@ -34,7 +34,13 @@ from torch import nn
 
 from fsdbench.diffusion.normalize import from_unit, to_unit
 from fsdbench.errors import CorruptArtifact, UserError
-from fsdbench.learned import LearnedPlanner, model_dir, split_train_val, training_meta
+from fsdbench.learned import (
+    LearnedPlanner,
+    model_dir,
+    split_train_val,
+    training_dataset,
+    training_meta,
+)
 from fsdbench.planner import Problem
 
 MPD_N = 64
@@ -340,8 +346,8 @@ class MPDPlanner(LearnedPlanner):
     @classmethod
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = MPD_N,
               console=None, progress: bool = True, eval_every: int | None = None,
-              dataset_profile: str | None = None, seed: int | None = None, **model_overrides):
-        from fsdbench.data import dataset as ds_mod
+              dataset_profile: str | None = None, seed: int | None = None,
+              contexts: int | None = None, **model_overrides):
         from fsdbench.data.resample import resample
         from fsdbench.diffusion.training import train
         from fsdbench.registry import get_env
@@ -358,8 +364,7 @@ class MPDPlanner(LearnedPlanner):
                             f"{', '.join(map(str, _nearest_supported(N)))}")
         mults = tuple(model_overrides.pop("mults", mults))
         tcfg = cls.train_config(profile, N, steps, eval_every, seed)
-        root = ds_mod.find(env_name, dataset_profile or profile)
-        data = ds_mod.load(root)
+        data = training_dataset(env_name, dataset_profile or profile, contexts)
         # positions by the dataset's cubic interpolant; velocities (a function of time) resampled the same way
         pos = data.at_resolution(N)
         vel = resample(data.vels, N).astype(np.float32)
@@ -375,7 +380,7 @@ class MPDPlanner(LearnedPlanner):
         out_dir = model_dir(cls.name, env_name, cls.tag_for({"N": N}))
         if console:
             console.print(f"{cls.name} on {env_name} at N={N}: {len(train_data['x0'])} train / "
-                          f"{len(val_data['x0'])} val trajectories from {root.name}; U-Net mults {mults}, "
+                          f"{len(val_data['x0'])} val trajectories from {data.id}; U-Net mults {mults}, "
                           f"{sum(p.numel() for p in model.parameters()):,} parameters; {tcfg.steps} steps, "
                           f"batch {tcfg.batch_size} -> {out_dir}")
         return train(model, train_data, val_data, tcfg, out_dir, meta, console=console, progress=progress,

@@ -33,7 +33,14 @@ import torch
 from torch import nn
 
 from fsdbench.diffusion.normalize import from_unit, to_unit
-from fsdbench.learned import LearnedPlanner, curve_hook, model_dir, split_train_val, training_meta
+from fsdbench.learned import (
+    LearnedPlanner,
+    curve_hook,
+    model_dir,
+    split_train_val,
+    training_dataset,
+    training_meta,
+)
 from fsdbench.planner import Problem
 from planners.mpd_spline.bspline import BSpline, fit_learnable, full_control_points, learnable_count
 
@@ -272,8 +279,8 @@ class MPDSplinePlanner(LearnedPlanner):
     @classmethod
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = 64,
               console=None, progress: bool = True, eval_every: int | None = None,
-              dataset_profile: str | None = None, seed: int | None = None, **model_overrides):
-        from fsdbench.data import dataset as ds_mod
+              dataset_profile: str | None = None, seed: int | None = None,
+              contexts: int | None = None, **model_overrides):
         from fsdbench.diffusion.training import TrainConfig, train
         from fsdbench.registry import get_env
         from fsdbench.runtime import torch_setup
@@ -284,8 +291,7 @@ class MPDSplinePlanner(LearnedPlanner):
         n_learn = learnable_count(desired)
         arch = {**cls.architecture(env), **model_overrides}
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed)
-        root = ds_mod.find(env_name, dataset_profile or profile)
-        data = ds_mod.load(root)
+        data = training_dataset(env_name, dataset_profile or profile, contexts)
         trajs = data.at_resolution(int(N)).astype(np.float64)  # N = 64: the stored trajectories
         model = MPDSplineDiffusion(env.robot.dof, n_learn, **arch)
         learn, fitted = fit_learnable(model.spline, trajs, data.start, data.goal)
