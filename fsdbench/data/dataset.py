@@ -300,11 +300,10 @@ class Dataset:
         ids = sorted(c["context"] for c in self.contexts)
         if not 1 <= k <= len(ids):
             raise UserError(f"--contexts must be between 1 and {len(ids)} (the contexts in {self.root.name}), got {k}")
-        keep = set(ids[:k])
-        rows = np.isin(self.context, list(keep))
+        rows = np.isin(self.context, ids[:k])
         return replace(self, trajs=self.trajs[rows], vels=self.vels[rows], start=self.start[rows],
                        goal=self.goal[rows], context=self.context[rows],
-                       contexts=[c for c in self.contexts if c["context"] in keep])
+                       contexts=[c for c in self.contexts if c["context"] <= ids[k - 1]])
 
     def stats(self) -> dict:
         gen = sum(c["generated"] for c in self.contexts)
