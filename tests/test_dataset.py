@@ -154,9 +154,10 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.skipif(not __import__("pathlib").Path("/proc/self/task").exists(), reason="needs Linux /proc")
-def test_sigterm_stops_the_workers_and_keeps_finished_contexts(workdir):
-    """Killing `fsdbench dataset` with SIGTERM ends its worker processes too (none left orphaned)
-    and what finished stays on disk for the re-run."""
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGKILL"])
+def test_killing_the_build_stops_the_workers_and_keeps_finished_contexts(workdir, signame):
+    """Killing `fsdbench dataset` (SIGTERM, or SIGKILL, which it cannot catch) ends its worker
+    processes too (none left orphaned) and what finished stays on disk for the re-run."""
     import signal
     import subprocess
     import sys
@@ -171,9 +172,11 @@ def test_sigterm_stops_the_workers_and_keeps_finished_contexts(workdir):
         time.sleep(0.2)
     assert contexts(), "no context finished within 60 s"
     kids = _descendants(proc.pid)
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(getattr(signal, signame))
     proc.wait(timeout=30)
-    time.sleep(1.0)
+    deadline = time.time() + 15  # a loaded machine may take a moment to end the workers
+    while [k for k in kids if _alive(k)] and time.time() < deadline:
+        time.sleep(0.2)
     assert not [k for k in kids if _alive(k)]
     assert contexts()
 

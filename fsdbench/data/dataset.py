@@ -240,7 +240,8 @@ def build(env_name: str, cfg: DatasetConfig, workers: int = 1, shard: str | None
                TimeElapsedColumn(), TimeRemainingColumn()]
     t0 = time.perf_counter()
     with _sigterm_as_interrupt(), Progress(*columns, console=console, disable=not progress) as bar, \
-            ctx_mp.Pool(workers, maxtasksperchild=1) as pool:
+            ctx_mp.Pool(workers, maxtasksperchild=1, initializer=_exit_with_parent,
+                        initargs=(os.getpid(),)) as pool:
         task = bar.add_task(f"{env_name} contexts", total=len(jobs), kept="0/0", rate="")
         for meta in pool.imap_unordered(_worker, jobs):
             kept += meta["kept"]
@@ -249,6 +250,32 @@ def build(env_name: str, cfg: DatasetConfig, workers: int = 1, shard: str | None
             bar.update(task, advance=1, kept=f"{kept}/{generated}",
                        rate=f"{generated / el * 60:.0f} traj/min")
     return root
+
+
+def _parent_gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    try:  # an exited but unreaped parent still answers kill(0)
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """Pool initializer: a worker ends itself once the building process is gone. Terminating the
+    pool cannot reach a worker the fork server is still handing over (maxtasksperchild=1 keeps
+    replacing them), and such a worker would otherwise wait on the task queue forever."""
+
+    def watch() -> None:
+        while not _parent_gone(parent_pid):
+            time.sleep(0.25)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 @contextlib.contextmanager
