@@ -126,6 +126,27 @@ def test_augmented_paths_reverse_then_segment():
     assert augmented_paths(trajs, False, 0, 0.4, rng).shape == (0, 64, 2)
 
 
+def test_splices_join_two_crossing_paths_without_doubling_back():
+    from fsdbench.data.augment import splices
+
+    tau = np.linspace(0.0, 1.0, 64)[:, None]
+    a = np.hstack([2 * tau - 1, 0 * tau])  # (-1, 0) -> (1, 0)
+    b = np.hstack([0 * tau, 2 * tau - 1])  # (0, -1) -> (0, 1): crosses a at the origin
+    # every waypoint is tried as a meeting point (12 tries per splice asked for > 124 waypoints)
+    out = splices(np.stack([a, b]), 10, radius=0.05, min_cos=-1.0, rng=np.random.default_rng(0),
+                  candidates_per_try=12)
+    assert 2 <= len(out) <= 10 and out.shape[1:] == (64, 2)
+    ends = {(tuple(o[0].round(6)), tuple(o[-1].round(6))) for o in out}
+    assert ends == {((-1.0, 0.0), (0.0, 1.0)), ((0.0, -1.0), (1.0, 0.0))}  # a's start to b's end, and back
+    for o in out:  # every waypoint lies on one of the two lines, off by at most the junction's gap
+        assert (np.minimum(np.abs(o[:, 0]), np.abs(o[:, 1])) < 0.05).all()
+    # at a right angle, a tangent threshold of cos 60° allows no splice
+    assert len(splices(np.stack([a, b]), 10, 0.05, 0.5, np.random.default_rng(0), candidates_per_try=12)) == 0
+    # paths farther apart than the radius never join
+    assert len(splices(np.stack([a, a + [0.0, 0.1]]), 10, 0.05, -1.0, np.random.default_rng(0),
+                       candidates_per_try=12)) == 0
+
+
 def _descendants(pid: int) -> set[int]:
     """Live descendant pids of `pid` (Linux /proc)."""
     from pathlib import Path

@@ -36,6 +36,11 @@ class FSDMPPlanner(LearnedPlanner):
     # model (val queries 20 x 20): η = 0 34 %, η = 0.5 32 %, η = 1 46 % (25 steps) / 53 % (50 steps);
     # the textbook DDPM variance instead gave 35 % / 38 %
     eta = 1.0
+    # time spacing t_i = (1 − i/M)^rho (fsdbench.diffusion.sampling). Val queries 20 x 20, N=64,
+    # rho = 1 / 2 / 3: simple2d 2,000-context model 64.0 / 71.3 / 67.0 %, 500-context model 62.3 /
+    # 61.0 %; dense2d 23.8 / 25.8 / 27.8 %; warehouse (10 x 20) 69.0 / 70.0 / 70.5 %; spheres3d
+    # 7.5 / 5.0 %. No consistent gain beyond the ±5-point noise of these sets: the default stays 1.
+    rho = 1.0
     #: training augmentation (fsdbench.data.augment) per robot: (time reversal, segments per path).
     #: x(1 − τ) is a valid path from q_g to q_s; a segment is a valid path between its own ends.
     #: Chosen per environment on its validation queries (20 x 20, N=64):
@@ -43,6 +48,11 @@ class FSDMPPlanner(LearnedPlanner):
     #: - warehouse, 8000 steps: none 50 %, reversal + 2 segments 38 % (despite a lower validation loss).
     augmentation = {"pointmass": (True, 2)}
     segment_min = 0.4
+    #: spliced paths (fsdbench.data.augment.splices) per training path, per robot. Off: on simple2d
+    #: (500 contexts, val queries 20 x 20, N=64, 9000 steps) 2 / 6 per path gave 66.0 / 61.5 %
+    #: against 62.3 % without (and 60.5 % / 61.0 % with rho = 2), within the noise, though the
+    #: validation loss stopped rising (0.0333 against 0.0367 at 9k steps).
+    splices_per_path: dict = {}
 
     @classmethod
     def model_config(cls, **overrides) -> FSDConfig:
@@ -70,6 +80,9 @@ class FSDMPPlanner(LearnedPlanner):
     def settings(self, guide: bool) -> dict:
         out = {**super().settings(guide), "steps": int(self.options.get("steps", self.ddim_steps)),
                "eta": float(self.options.get("eta", self.eta))}
+        rho = float(self.options.get("rho", self.rho))
+        if rho != 1.0:  # the linear grid is what rows written before the option existed used
+            out["rho"] = rho
         if guide:
             out["guide"] = asdict(self.guide_config())
         return out
@@ -84,7 +97,8 @@ class FSDMPPlanner(LearnedPlanner):
         gcfg = self.guide_config() if guide else None
         cost = TrajectoryCost(self.env, problem.setting, gcfg.margin, gcfg.smooth_weight) if guide else None
         out = ddim_sample(model, q_s, q_g, N, steps=int(self.options.get("steps", self.ddim_steps)),
-                          eta=float(self.options.get("eta", self.eta)), cost=cost, guide=gcfg, generator=gen)
+                          eta=float(self.options.get("eta", self.eta)), cost=cost, guide=gcfg, generator=gen,
+                          rho=float(self.options.get("rho", self.rho)))
         out = out.double().numpy()
         out[:, 0], out[:, -1] = problem.q_start, problem.q_goal  # float32 -> float64 round-off only
         return out
@@ -95,7 +109,7 @@ class FSDMPPlanner(LearnedPlanner):
               dataset_profile: str | None = None, seed: int | None = None, contexts: int | None = None,
               stop_at_step: int | None = None,
               time_budget: float | None = None, segments: int | None = None, reverse: bool | None = None,
-              **model_overrides):
+              splices: int | None = None, **model_overrides):
         import torch
 
         from fsdbench import spectral
@@ -122,16 +136,21 @@ class FSDMPPlanner(LearnedPlanner):
         default_reverse, default_segments = cls.augmentation.get(env.robot_name, (False, 0))
         reverse = default_reverse if reverse is None else reverse
         segments = default_segments if segments is None else segments
-        if segments or reverse:
+        splices = cls.splices_per_path.get(env.robot_name, 0) if splices is None else splices
+        if segments or reverse or splices:
             from fsdbench.data.augment import augmented_paths
 
             val_mask = split_contexts(data.context, seed=tcfg.seed)
             aug = torch.as_tensor(augmented_paths(x[~torch.as_tensor(val_mask)].numpy(), reverse, segments,
                                                   cls.segment_min, np.random.default_rng(tcfg.seed)))
+            if splices:
+                aug = torch.cat([aug, valid_splices(env, model, x[~torch.as_tensor(val_mask)].numpy(), splices,
+                                                    np.random.default_rng(tcfg.seed + 1), console)])
             ab = model.to_coeffs(aug, aug[:, 0], aug[:, -1])
             train_data = {"b0": torch.cat([train_data["b0"], ab]), "q_s": torch.cat([train_data["q_s"], aug[:, 0]]),
                           "q_g": torch.cat([train_data["q_g"], aug[:, -1]])}
-        meta = training_meta(cls.name, env_name, data, N, profile, segments=segments, reverse=reverse)
+        meta = training_meta(cls.name, env_name, data, N, profile, segments=segments, reverse=reverse,
+                             splices=splices)
         hook = curve_hook(cls, env, tcfg)
         out_dir = model_dir(cls.name, env_name)
         if console:
@@ -169,6 +188,23 @@ class FSDMPUNetPlanner(FSDMPPlanner):
     name = "fsdmp-unet"
     description = "Ablation: FSD-MP with a temporal U-Net backbone (resolution-dependent)"
     model_overrides = {"backbone": "unet"}
+
+
+def valid_splices(env, model, paths: np.ndarray, per_path: int, rng: np.random.Generator, console=None):
+    """Spliced paths that stay valid as the model sees them (band-limited to its K modes)."""
+    import torch
+
+    from fsdbench.data.augment import splices
+    from fsdbench.geometry.validity import ValidityChecker
+
+    pool = np.concatenate([paths, paths[:, ::-1]])  # both directions of every path can be joined
+    cand = torch.as_tensor(splices(pool, per_path * len(paths), radius=0.01, min_cos=0.7, rng=rng))
+    q_s, q_g = cand[:, 0], cand[:, -1]
+    seen = model.to_trajectory(model.to_coeffs(cand, q_s, q_g), q_s, q_g, cand.shape[1])
+    keep = torch.as_tensor(ValidityChecker(env, "train").check(seen).valid)
+    if console:
+        console.print(f"splices: {int(keep.sum())} of {len(cand)} candidates valid at {model.cfg.modes} modes")
+    return cand[keep]
 
 
 def _bench_model(cls, env, batch: int, N: int):
