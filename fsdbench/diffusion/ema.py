@@ -18,9 +18,10 @@ class EMA:
     def update(self, model, step: int) -> None:
         # Copy the weights during warm-up (the early average is dominated by random init otherwise).
         d = 0.0 if step < self.warmup else self.decay
-        with self._torch.no_grad():
-            for pe, pm in zip(self.model.parameters(), model.parameters(), strict=True):
-                pe.mul_(d).add_(pm.detach(), alpha=1 - d)
+        torch = self._torch
+        with torch.no_grad():
+            # one multi-tensor op for all parameters: pe ← pe + (1 − d)(pm − pe)
+            torch._foreach_lerp_(list(self.model.parameters()), [p.detach() for p in model.parameters()], 1 - d)
             for be, bm in zip(self.model.buffers(), model.buffers(), strict=True):
                 be.copy_(bm)
 

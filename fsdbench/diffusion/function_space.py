@@ -160,8 +160,10 @@ class FunctionSpaceDiffusion(nn.Module):
             with torch.no_grad():  # a fixed input encoding: no gradient flows through the geometry
                 d = signed_distance(x_q.detach(), self._obstacles) - self._robot_radius
             feats += [torch.tanh(d / s)[..., None] for s in self.cfg.clearance_scales]
-        for j in range(self.cfg.pos_features):
-            feats += [torch.sin((2 ** j) * torch.pi * x_abs), torch.cos((2 ** j) * torch.pi * x_abs)]
+        if self.cfg.pos_features:  # [sin(2^j π x), cos(2^j π x)] for j = 0, 1, ..., in one block
+            octave = torch.pi * 2.0 ** torch.arange(self.cfg.pos_features, dtype=x_abs.dtype)
+            arg = x_abs[..., None, :] * octave[:, None]  # [B, N, J, C]
+            feats.append(torch.stack([torch.sin(arg), torch.cos(arg)], dim=-2).flatten(-3))
         if self.cfg.fourier_features:
             proj = (2 * torch.pi) * (x_abs @ self.fourier_B)
             feats += [torch.sin(proj), torch.cos(proj)]

@@ -66,6 +66,26 @@ def _batch(data: dict, idx):
     return {k: v[idx] for k, v in data.items()}
 
 
+def make_optimizer(model, cfg: TrainConfig):
+    """AdamW, fused (one kernel over all parameters instead of several small ops per tensor) where
+    every parameter is real; the FFT ablation's complex weights take the multi-tensor path."""
+    params = list(model.parameters())
+    fused = all(p.is_floating_point() for p in params)
+    return torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=fused, foreach=not fused)
+
+
+def train_step(model, opt, ema: EMA, batch: dict, generator, grad_clip: float, step: int) -> torch.Tensor:
+    """One optimisation step (the loss, backward, clipping, AdamW, the EMA update); used by the
+    training loop and timed by `fsdbench bench`. `step` counts the steps done after this one."""
+    loss = model.loss(**batch, generator=generator)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip, foreach=True)
+    opt.step()
+    ema.update(model, step)
+    return loss.detach()
+
+
 def validation_loss(model, data: dict, seed: int, batch_size: int = 256, repeats: int = 4) -> float:
     """Mean loss over the held-out set with fixed noise (comparable across checkpoints)."""
     n = len(next(iter(data.values())))
@@ -96,7 +116,7 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = run_dir / "last.pt"
     log_path = run_dir / "log.jsonl"
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    opt = make_optimizer(model, cfg)
     ema = EMA(model, cfg.ema_decay, cfg.ema_warmup)
     step = 0
     wall = 0.0
@@ -149,15 +169,10 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
             idx = torch.randint(0, n, (cfg.batch_size,), generator=g)
             for group in opt.param_groups:
                 group["lr"] = lr_at(cfg, step)
-            loss = model.loss(**_batch(train_data, idx), generator=g)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-            opt.step()
+            loss = train_step(model, opt, ema, _batch(train_data, idx), g, cfg.grad_clip, step + 1)
             step += 1
-            ema.update(model, step)
             wall += time.perf_counter() - t0
-            lv = float(loss.detach())
+            lv = float(loss)
             ema_loss = lv if ema_loss is None else 0.98 * ema_loss + 0.02 * lv
             rec = None
             if step % cfg.val_every == 0 or step == cfg.steps:

@@ -40,10 +40,13 @@ def checker_throughput(env_name: str, repeats: int = 5) -> float:
 
 
 def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, repeats: int = 20) -> dict:
-    """Median wall time of one training step (forward, backward, AdamW) and achieved GFLOP/s."""
+    """Median wall time of one training step (the training loop's own: forward, backward, clipping,
+    AdamW, EMA) and achieved GFLOP/s."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
+    from fsdbench.diffusion.ema import EMA
+    from fsdbench.diffusion.training import TrainConfig, make_optimizer, train_step
     from fsdbench.registry import get_env, get_planner_class
 
     env = get_env(env_name)
@@ -51,14 +54,13 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
     if not hasattr(cls, "bench_model"):
         raise UserError(f"{method} has no benchmark model")
     model, batch_data = cls.bench_model(env, batch, N)
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    cfg = TrainConfig()
+    opt = make_optimizer(model, cfg)
+    ema = EMA(model, cfg.ema_decay, warmup=0)
     g = torch.Generator().manual_seed(0)
 
     def step():
-        loss = model.loss(**batch_data, generator=g)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+        train_step(model, opt, ema, batch_data, g, cfg.grad_clip, step=1)
 
     with FlopCounterMode(display=False) as fc:
         step()

@@ -30,7 +30,10 @@ class SpectralOperator(nn.Module):
 
     def forward(self, x: torch.Tensor, tau: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         B, N, _ = x.shape
-        u = self.lift(torch.cat([x, tau[None, :, None].expand(B, -1, 1).to(x.dtype)], dim=-1))
+        # lift([x, τ]) without materialising the concatenation: the τ column enters as a rank-1 term
+        w = self.lift.weight
+        u = torch.addmm(self.lift.bias, x.reshape(B * N, -1), w[:, :-1].t()).view(B, N, -1)
+        u = u + tau.to(x.dtype)[None, :, None] * w[:, -1]
         u = u.transpose(0, 1).contiguous()  # grid-major [N, B, c] inside (see fsdbench.nn.layers)
         c = u.shape[-1]
         last = len(self.spectral) - 1
