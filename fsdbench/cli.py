@@ -340,6 +340,44 @@ def plan(method: str = typer.Option(..., "--method"), env: str = typer.Option(..
                      + (f"; wrote {out}" if out else ""))
 
 
+@app.command()
+def diagnose(method: str = typer.Argument("fsdmp", help="fsdmp or one of its variants"),
+             env: str = typer.Option(..., "--env"),
+             paths: int = typer.Option(400, "--paths", help="training paths to start from"),
+             seed: int = typer.Option(0, "--seed"), workdir: Path = WorkdirOpt):
+    """Where a trained FSD-MP model loses validity: the chain begun from noised training paths at
+    each step, and the error of one x̂₀ estimate against that of its noisy input, per t."""
+    _set_workdir(workdir)
+    from rich.table import Table
+
+    from fsdbench.evaluation import diagnostics
+    from fsdbench.registry import get_env, get_planner_class
+
+    e = get_env(env)
+    cls = get_planner_class(method)
+    if not hasattr(cls, "ddim_steps"):
+        raise UserError(f"diagnose needs a function-space diffusion planner (fsdmp and its variants), not {method}")
+    if paths < 1:
+        raise UserError("--paths must be at least 1")
+    planner = cls(e)
+    x, q_s, q_g = diagnostics.training_paths(planner, paths, seed)
+    steps, eta = planner.ddim_steps, planner.eta
+    console = _console()
+    chain = Table(title=f"{method} on {env}: chain begun from {len(x)} noised training paths "
+                        f"({steps} steps, eta {eta})")
+    for col in ("start step", "t", "valid"):
+        chain.add_column(col, justify="right")
+    for r in diagnostics.chain_from_data(planner, x, q_s, q_g, [0, 7, 13, 17, 20, 22, 24], steps, eta, seed):
+        chain.add_row(str(r["start_step"]), f"{r['t']:.2f}", f"{100 * r['valid']:.1f} %")
+    console.print(chain)
+    err = Table(title="largest waypoint error along a path (median over paths)")
+    for col in ("t", "x̂₀", "noisy input"):
+        err.add_column(col, justify="right")
+    for r in diagnostics.denoising_error(planner, x, q_s, q_g, [0.005, 0.02, 0.05, 0.1, 0.2, 0.4], seed):
+        err.add_row(f"{r['t']:.3f}", f"{r['x0_error']:.4f}", f"{r['input_error']:.4f}")
+    console.print(err)
+
+
 def _store(store: Path | None):
     from fsdbench.evaluation.store import ResultStore
     from fsdbench.runtime import workdir as wd

@@ -127,6 +127,38 @@ def test_training_lowers_val_loss_and_resume_is_exact(smoke_simple2d, tmp_path, 
         cls.train("simple2d", profile="smoke", steps=40, progress=False, contexts=3, **SMALL)
 
 
+def test_chain_started_from_data_runs_only_the_remaining_steps():
+    model = _model()
+    calls = []
+    predict = model.predict
+    model.predict = lambda *a, **k: calls.append(1) or predict(*a, **k)
+    q_s, q_g = torch.tensor([[-0.5, -0.5]] * 3), torch.tensor([[0.5, 0.5]] * 3)
+    clean = torch.zeros(3, SMALL["modes"], 2)
+    out = ddim_sample(model, q_s, q_g, 50, steps=10, eta=1.0, start=(clean, 7),
+                      generator=torch.Generator().manual_seed(0))
+    assert len(calls) == 3 and out.shape == (3, 50, 2)
+    torch.testing.assert_close(out[:, 0], q_s, rtol=0, atol=1e-6)
+    torch.testing.assert_close(out[:, -1], q_g, rtol=0, atol=1e-6)
+
+
+def test_diagnostics_on_a_smoke_model(smoke_simple2d, monkeypatch):
+    from fsdbench.evaluation import diagnostics
+
+    home, _ = smoke_simple2d
+    monkeypatch.setenv("FSDBENCH_HOME", str(home))
+    cls = get_planner_class("fsdmp")
+    cls.train("simple2d", profile="smoke", steps=30, progress=False)
+    planner = cls(get_env("simple2d"))
+    x, q_s, q_g = diagnostics.training_paths(planner, 10)
+    assert x.shape == (10, 64, 2)
+    chain = diagnostics.chain_from_data(planner, x, q_s, q_g, [0, 24], steps=25, eta=1.0)
+    assert [r["start_step"] for r in chain] == [0, 24] and all(0 <= r["valid"] <= 1 for r in chain)
+    errors = diagnostics.denoising_error(planner, x, q_s, q_g, [0.01, 0.5])
+    # the noisy input's error grows with t; both are finite
+    assert errors[0]["input_error"] < errors[1]["input_error"]
+    assert all(np.isfinite(r["x0_error"]) for r in errors)
+
+
 def test_guidance_lowers_collision_cost():
     """On a hand-made problem (a straight start-goal line through a disc), guided samples of an
     untrained model collide less than unguided ones from the same noise."""

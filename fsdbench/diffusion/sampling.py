@@ -25,7 +25,8 @@ def _guide(model, b0, q_s, q_g, N: int, cost: TrajectoryCost, cfg: GuideConfig, 
 @torch.no_grad()
 def ddim_sample(model, q_s: torch.Tensor, q_g: torch.Tensor, N: int, steps: int = 25, eta: float = 0.0,
                 cost: TrajectoryCost | None = None, guide: GuideConfig | None = None,
-                generator: torch.Generator | None = None, rho: float = 1.0) -> torch.Tensor:
+                generator: torch.Generator | None = None, rho: float = 1.0,
+                start: tuple[torch.Tensor, int] | None = None) -> torch.Tensor:
     """Samples [B, N, dof] for conditions q_s, q_g [B, dof]; endpoints exact.
 
     Step t → s (per mode k): b_s = √α_k(s) b̂₀ + √(1−α_k(s)) (√(1−η²) ξ̂ + η z), z ~ N(0, F⁻¹C).
@@ -35,14 +36,22 @@ def ddim_sample(model, q_s: torch.Tensor, q_g: torch.Tensor, N: int, steps: int 
     t is in the last `start_fraction` of the chain, and `extra_steps` more at the end.
     The times are t_i = (1 − i/steps)^rho: rho > 1 spends more of the steps at low noise, where the
     fine detail (clearance to obstacles) is decided, and makes the last evaluated t small.
+    `start` = (clean normalised coefficients b₀ [B, K, C], step i) begins the chain at step i from
+    b₀ noised to t_i instead of from pure noise (SDEdit; `fsdbench diagnose` uses it to find where
+    along the chain samples lose validity).
     """
     B, C = q_s.shape
     K = model.cfg.modes
     b = model.prior.sample_xi_coeffs((B, K, C), generator=generator)
     ts = torch.linspace(1.0, 0.0, steps + 1) ** rho
+    first = 0
+    if start is not None:
+        clean, first = start
+        a = model.prior.alpha_k(cosine_alpha_bar(ts[first]))[..., None]
+        b = a.sqrt() * clean + (1 - a).sqrt() * b
     guided_from = int(round(steps * (1 - guide.start_fraction))) if guide else steps + 1
     b0 = b
-    for i in range(steps):
+    for i in range(first, steps):
         t, s = ts[i], ts[i + 1]
         b0, xi = model.predict(b, t.expand(B), q_s, q_g, N)
         if cost is not None and guide is not None and i >= guided_from:
