@@ -71,7 +71,12 @@ class FSDMPPlanner(LearnedPlanner):
     #: queries, extra setting, N=64). dense2d (10 queries x 50 samples, 10k-step model): weight 1 / 2 /
     #: 4 / 10 gave 27.8 / 50.2 / 40.0 / 8.6 % valid (unguided 0.8 %): in a dense field the strong
     #: steps that suit simple2d push samples into neighbouring obstacles.
-    env_guide_defaults = {"dense2d": {"weight": 2.0}}
+    #: Guide-only steps after the chain (30 queries x 50 samples, extra setting, N=64), extra_steps
+    #: 4 / 20 / 40: simple2d 88.3 / 95.5 / 96.5 % valid (success 100 %); dense2d 48.7 / 62.1 / 65.5 %
+    #: (success 80 / 87 / 87 %); 10 inner steps instead of 5 gave 59.2 %, margin 0.05 34.5 %. The
+    #: point mass takes 40 (their cost is a cost gradient each, no network evaluation); the Panda
+    #: keeps 4 (untested there, and each step is a forward-kinematics gradient at every waypoint).
+    env_guide_defaults = {"simple2d": {"extra_steps": 40}, "dense2d": {"weight": 2.0, "extra_steps": 40}}
 
     def guide_config(self) -> GuideConfig:
         return replace(GuideConfig(), **{**self.env_guide_defaults.get(self.env.name, {}),
