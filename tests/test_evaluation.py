@@ -148,6 +148,13 @@ def test_rows_made_with_other_planner_settings_are_redone(tmp_path):
     other = planner(env, guide_overrides={"weight": 7.0}).settings_id(True)
     assert other != now and not store.has(*key, checkpoint="aaaa", settings=other)
     assert planner(env).settings_id(False) != now  # the guidance config only matters when guided
+    # a row from before settings ids were recorded is kept, and the store says which cell it is in
+    legacy = ("dense2d", "extra", "fsdmp", 64, 1)
+    store.write(dict(zip(("env", "setting", "method", "N", "query"), legacy, strict=True), checkpoint_id="aaaa",
+                     valid=1.0))
+    assert not store.unchecked_settings
+    assert store.has(*legacy, checkpoint="aaaa", settings=other)
+    assert store.unchecked_settings == {"dense2d/extra/fsdmp/N64"}
 
 
 def test_table_flags_cells_mixing_checkpoints():

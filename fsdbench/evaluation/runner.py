@@ -122,4 +122,7 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
                             written += 1
                             vals.append(row["valid"])
                             bar.update(task, advance=1, valid=f"{np.mean(vals):.1%}")
+    for cell in sorted(store.unchecked_settings):
+        notes.append(f"{cell}: rows kept from before planner settings were recorded (not checked against "
+                     f"the current settings); delete {store.root / cell} to redo them")
     return {"written": written, "skipped": skipped, "notes": notes}

@@ -20,6 +20,7 @@ from fsdbench.data.storage import atomic_write_bytes
 class ResultStore:
     def __init__(self, root: Path):
         self.root = Path(root)
+        self.unchecked_settings: set[str] = set()  # cells (folders) kept without a settings check
 
     def row_path(self, env: str, setting: str, method: str, N: int, query: int) -> Path:
         return self.root / env / setting / method / f"N{N}" / f"q{query:04d}.json"
@@ -27,7 +28,8 @@ class ResultStore:
     def has(self, env: str, setting: str, method: str, N: int, query: int, checkpoint: str | None = None,
             settings: str | None = None) -> bool:
         """Whether the row exists and was produced by `checkpoint` (None: a planner without one) with
-        the planner settings `settings` (a row written before settings were recorded matches any)."""
+        the planner settings `settings`. A row written before settings were recorded matches any
+        settings; it is counted in `unchecked_settings` so that the caller can say so."""
         p = self.row_path(env, setting, method, N, query)
         if not p.exists():
             return False
@@ -35,7 +37,12 @@ class ResultStore:
             row = json.loads(p.read_text())
         except (json.JSONDecodeError, OSError):
             return False  # unreadable: evaluate again (the rewrite is atomic)
-        return row.get("checkpoint_id") == checkpoint and row.get("settings_id", settings) == settings
+        if row.get("checkpoint_id") != checkpoint:
+            return False
+        if "settings_id" not in row:
+            self.unchecked_settings.add(str(p.parent.relative_to(self.root)))
+            return True
+        return row["settings_id"] == settings
 
     def write(self, row: dict) -> None:
         p = self.row_path(row["env"], row["setting"], row["method"], row["N"], row["query"])
