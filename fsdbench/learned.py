@@ -75,6 +75,18 @@ class LearnedPlanner(Planner):
         q_g = torch.as_tensor(problem.q_goal, dtype=torch.float32).expand(n_samples, -1).contiguous()
         return gen, q_s, q_g
 
+    def training_split(self):
+        """(dataset, held-out mask per trajectory) of the loaded checkpoint's training run: the same
+        dataset and context count, and the same validation contexts as `split_train_val` chose."""
+        from fsdbench.data import dataset as ds_mod
+
+        self.load()
+        data = ds_mod.load(Path(self._ckpt["dataset_dir"]))
+        used = ds_mod.Dataset.contexts_in_id(self._ckpt["dataset_id"])
+        if used < len(data.contexts):
+            data = data.first_contexts(used)
+        return data, split_contexts(data.context, seed=self._ckpt.get("train_config", {}).get("seed", 0))
+
     @property
     def checkpoint_info(self) -> dict:
         self.load()

@@ -315,6 +315,11 @@ class Dataset:
     def id(self) -> str:
         return f"{self.root.name}:{len(self.contexts)}ctx:{len(self.trajs)}traj"
 
+    @staticmethod
+    def contexts_in_id(dataset_id: str) -> int:
+        """The number of contexts an `id` names (a `--contexts K` run's data are the first K)."""
+        return int(dataset_id.split(":")[1].removesuffix("ctx"))
+
     def at_resolution(self, n: int) -> np.ndarray:
         """Trajectories resampled to n waypoints by the dataset's cubic interpolant."""
         from fsdbench.data.resample import resample

@@ -16,21 +16,9 @@ import numpy as np
 def training_paths(planner, count: int, seed: int = 0):
     """`count` trajectories of the planner's training contexts (the validation contexts excluded), as
     float32 tensors (x [count, 64, dof], q_s, q_g)."""
-    import re
-    from pathlib import Path
-
     import torch
 
-    from fsdbench.data import dataset as ds_mod
-    from fsdbench.learned import split_contexts
-
-    planner.load()
-    ck = planner._ckpt
-    data = ds_mod.load(Path(ck["dataset_dir"]))
-    used = int(re.search(r":(\d+)ctx:", ck["dataset_id"]).group(1))  # a --contexts K run used the first K
-    if used < len(data.contexts):
-        data = data.first_contexts(used)
-    held_out = split_contexts(data.context, seed=ck.get("train_config", {}).get("seed", 0))
+    data, held_out = planner.training_split()
     rows = np.random.default_rng(seed).choice(np.where(~held_out)[0], min(count, int((~held_out).sum())),
                                               replace=False)
     return tuple(torch.as_tensor(a[rows], dtype=torch.float32) for a in (data.trajs, data.start, data.goal))

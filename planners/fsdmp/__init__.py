@@ -145,11 +145,11 @@ class FSDMPPlanner(LearnedPlanner):
         if segments or reverse or splices:
             from fsdbench.data.augment import augmented_paths
 
-            val_mask = split_contexts(data.context, seed=tcfg.seed)
-            aug = torch.as_tensor(augmented_paths(x[~torch.as_tensor(val_mask)].numpy(), reverse, segments,
-                                                  cls.segment_min, np.random.default_rng(tcfg.seed)))
+            train_paths = x[~torch.as_tensor(split_contexts(data.context, seed=tcfg.seed))].numpy()
+            aug = torch.as_tensor(augmented_paths(train_paths, reverse, segments, cls.segment_min,
+                                                  np.random.default_rng(tcfg.seed)))
             if splices:
-                aug = torch.cat([aug, valid_splices(env, model, x[~torch.as_tensor(val_mask)].numpy(), splices,
+                aug = torch.cat([aug, valid_splices(env, model, train_paths, splices,
                                                     np.random.default_rng(tcfg.seed + 1), console)])
             ab = model.to_coeffs(aug, aug[:, 0], aug[:, -1])
             train_data = {"b0": torch.cat([train_data["b0"], ab]), "q_s": torch.cat([train_data["q_s"], aug[:, 0]]),
