@@ -127,6 +127,50 @@ def test_training_lowers_val_loss_and_resume_is_exact(smoke_simple2d, tmp_path, 
         cls.train("simple2d", profile="smoke", steps=40, progress=False, contexts=3, **SMALL)
 
 
+
+def test_a_killed_training_resumes_from_its_timed_checkpoint(tmp_path, monkeypatch):
+    """With wall-time checkpoints (here after every step) a run killed between the step-count
+    checkpoints resumes from its last step and ends where an uninterrupted run ends; log records
+    written after the checkpoint it resumes from are dropped, so the log has one record per step."""
+    import json
+
+    from fsdbench.diffusion import training
+    from fsdbench.diffusion.checkpoint import load_checkpoint
+
+    g = torch.Generator().manual_seed(0)
+    data = {"b0": torch.randn(48, 8, 2, generator=g) * 0.3, "q_s": torch.rand(48, 2, generator=g) - 0.5,
+            "q_g": torch.rand(48, 2, generator=g) - 0.5}
+    val = {k: v[:8] for k, v in data.items()}
+    cfg = training.TrainConfig(steps=12, batch_size=8, warmup=2, ema_warmup=2, val_every=1,
+                               checkpoint_every=1000, checkpoint_seconds=0.0)
+    meta = {"dataset_id": "synthetic"}
+
+    def fresh():
+        torch.manual_seed(0)
+        return _model().train()
+
+    full = load_checkpoint(training.train(fresh(), data, val, cfg, tmp_path / "full", meta, progress=False))
+    step_fn, calls = training.train_step, []
+
+    def killed_at_8(*a, **k):
+        calls.append(1)
+        if len(calls) == 8:
+            raise KeyboardInterrupt
+        return step_fn(*a, **k)
+
+    monkeypatch.setattr(training, "train_step", killed_at_8)
+    with pytest.raises(KeyboardInterrupt):
+        training.train(fresh(), data, val, cfg, tmp_path / "cut", meta, progress=False)
+    assert load_checkpoint(tmp_path / "cut" / "last.pt")["step"] == 7
+    with open(tmp_path / "cut" / "log.jsonl", "a") as f:  # a record past the checkpoint (no timed one)
+        f.write(json.dumps({"step": 9, "loss": 1.0}) + "\n")
+    monkeypatch.setattr(training, "train_step", step_fn)
+    resumed = load_checkpoint(training.train(fresh(), data, val, cfg, tmp_path / "cut", meta, progress=False))
+    for k, v in full["state_dict"].items():
+        torch.testing.assert_close(v, resumed["state_dict"][k], rtol=0, atol=1e-6)
+    steps = [json.loads(line)["step"] for line in (tmp_path / "cut" / "log.jsonl").read_text().splitlines()]
+    assert steps == list(range(1, 13))
+
 def test_chain_started_from_data_runs_only_the_remaining_steps():
     model = _model()
     calls = []
@@ -173,6 +217,46 @@ def test_guidance_lowers_collision_cost():
     guided = ddim_sample(m, q_s, q_g, 64, steps=5, cost=cost, guide=g, generator=torch.Generator().manual_seed(1))
     assert cost(guided).mean() < 0.5 * cost(plain).mean()
 
+
+
+def test_joint_limit_hinge_keeps_guided_samples_inside_the_limits():
+    """The joint-limit term of the guidance cost is zero inside [lo + ε, hi − ε] and its gradient
+    pulls a configuration that is past a limit back inside."""
+    env = get_env("simple2d")
+    cost = TrajectoryCost(env, "train", margin=0.03, limits_weight=1.0, limits_margin=0.05)
+    plain = TrajectoryCost(env, "train", margin=0.03)
+    hi = float(env.robot.q_upper[0])
+    x = torch.zeros(2, 8, 2)
+    x[1, 3:5, 0] = hi + 0.1  # two waypoints past the upper limit of joint 0
+    x.requires_grad_(True)
+    extra = cost(x) - plain(x)
+    assert extra[0].item() == 0.0  # inside: the hinge adds nothing
+    # the hinge integrand is relu(q − hi + ε) = 0.15 at 2 of 8 waypoints
+    assert abs(extra[1].item() - 0.15 * 2 / 8) < 1e-6
+    (g,) = torch.autograd.grad(extra.sum(), x)
+    assert (g[1, 3:5, 0] > 0).all() and g[0].abs().sum() == 0  # descent lowers q back inside
+
+
+def test_guidance_cost_grid_is_independent_of_N():
+    """With a fixed guidance grid a guide step does not depend on the sampling resolution: the
+    same clean estimate moves to the same coefficients at N=64 and at N=1024."""
+    torch.manual_seed(0)
+    env = get_env("simple2d")
+    m = _model()
+    q_s = torch.tensor([[-0.7, 0.3334]]).expand(4, 2).contiguous()
+    q_g = torch.tensor([[-0.1, 0.3334]]).expand(4, 2).contiguous()
+    cost = TrajectoryCost(env, "train", margin=0.03)
+    g = GuideConfig(weight=1.0, inner_steps=2, extra_steps=2, grid=64)
+    assert g.cost_grid(1024) == 64 and g.cost_grid(32) == 32 and GuideConfig().cost_grid(1024) == 1024
+    b0 = torch.randn(4, m.cfg.modes, 2) * 0.1
+    from fsdbench.diffusion.sampling import _guide
+
+    at64 = _guide(m, b0, q_s, q_g, 64, cost, g, 2)
+    at1024 = _guide(m, b0, q_s, q_g, 1024, cost, g, 2)
+    assert torch.allclose(at64, at1024)
+    # later guidance fields at their defaults leave a planner's settings (and stored rows) unchanged
+    assert set(GuideConfig().settings()) == set(asdict(GuideConfig())) - set(GuideConfig.LATER_FIELDS)
+    assert "grid" in GuideConfig(grid=128).settings()
 
 def test_bad_model_settings():
     with pytest.raises(UserError):

@@ -1,12 +1,15 @@
 """Cost guidance: a differentiable, resolution-invariant trajectory cost for guided sampling.
 
-J(x) = ∫₀¹ collision(x(τ)) dτ + w_s ∫₀¹ ‖ẋ(τ)‖² dτ, both as quadratures over the sampling grid (a
-mean over waypoints, not a sum), so the gradient does not grow with N (function-space-notes §6).
+J(x) = ∫₀¹ [collision(x(τ)) + w_l limits(x(τ))] dτ + w_s ∫₀¹ ‖ẋ(τ)‖² dτ, as quadratures over the
+guidance grid (a mean over waypoints, not a sum), so the gradient does not grow with N
+(function-space-notes §6). limits(q) = Σ_j relu(lo_j + ε − q_j) + relu(q_j − hi_j + ε) keeps guided
+samples inside the joint limits (as MPD-Splines' cost does): collision guidance alone pushes Panda
+joints past them.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import torch
 
@@ -29,15 +32,43 @@ class GuideConfig:
     extra_steps: int = 4  # noise-free guide-only steps at t = 0 after the chain (as MPD)
     margin: float = 0.03  # clearance targeted by the collision hinge
     smooth_weight: float = 0.0
+    limits_weight: float = 0.0  # joint-limit hinge weight (0: off)
+    limits_margin: float = 0.03  # ε of the joint-limit hinge (rad)
+    # waypoints on which the cost is evaluated (0: the sampling grid N). The state is K sine
+    # coefficients, so any grid that resolves K modes gives their gradient; a fixed grid makes
+    # guidance cost independent of N
+    grid: int = 0
+
+    #: fields added after results were stored: left out of a planner's settings while at these values,
+    #: so rows made before they existed keep matching
+    LATER_FIELDS = {"limits_weight": 0.0, "limits_margin": 0.03, "grid": 0}
+
+    def settings(self) -> dict:
+        return {k: v for k, v in asdict(self).items() if self.LATER_FIELDS.get(k, object()) != v}
+
+    def cost_grid(self, N: int) -> int:
+        return N if self.grid <= 0 else min(N, self.grid)
 
 
 class TrajectoryCost:
-    def __init__(self, env: Environment, setting: str, margin: float, smooth_weight: float = 0.0):
+    def __init__(self, env: Environment, setting: str, margin: float, smooth_weight: float = 0.0,
+                 limits_weight: float = 0.0, limits_margin: float = 0.03):
         self.env, self.setting, self.margin, self.smooth_weight = env, setting, margin, smooth_weight
+        self.limits_weight = limits_weight
+        self.q_lo = torch.as_tensor(env.robot.q_lower, dtype=torch.float32) + limits_margin
+        self.q_hi = torch.as_tensor(env.robot.q_upper, dtype=torch.float32) - limits_margin
+
+    @classmethod
+    def from_config(cls, env: Environment, setting: str, cfg: GuideConfig) -> TrajectoryCost:
+        return cls(env, setting, cfg.margin, cfg.smooth_weight, cfg.limits_weight, cfg.limits_margin)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         """Cost per trajectory [B] for trajectories [B, N, dof] (differentiable)."""
-        c = collision_cost(self.env, self.setting, x, margin=self.margin).mean(dim=-1)
+        per_point = collision_cost(self.env, self.setting, x, margin=self.margin)
+        if self.limits_weight:
+            lim = torch.relu(self.q_lo.to(x.dtype) - x) + torch.relu(x - self.q_hi.to(x.dtype))
+            per_point = per_point + self.limits_weight * lim.sum(dim=-1)
+        c = per_point.mean(dim=-1)
         if self.smooth_weight:
             N = x.shape[1]
             vel = (x[:, 1:] - x[:, :-1]) * (N - 1)

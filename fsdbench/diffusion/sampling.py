@@ -9,11 +9,13 @@ from fsdbench.diffusion.schedules import cosine_alpha_bar
 
 
 def _guide(model, b0, q_s, q_g, N: int, cost: TrajectoryCost, cfg: GuideConfig, steps: int):
-    """Move the clean estimate b0 down the cost gradient, preconditioned by F⁻¹C, clipped per sample."""
+    """Move the clean estimate b0 down the cost gradient, preconditioned by F⁻¹C, clipped per sample.
+    The cost is evaluated on `cfg.cost_grid(N)` waypoints (b0 is resolution-free)."""
+    G = cfg.cost_grid(N)
     for _ in range(steps):
         with torch.enable_grad():
             b = b0.detach().requires_grad_(True)
-            J = cost(model.to_trajectory(b, q_s, q_g, N)).sum()
+            J = cost(model.to_trajectory(b, q_s, q_g, G)).sum()
             (g,) = torch.autograd.grad(J, b)
         step = model.prior.precondition(-g, wrt="coeffs")
         norm = step.flatten(1).norm(dim=1).clamp_min(1e-12)

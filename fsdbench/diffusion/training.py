@@ -37,6 +37,9 @@ class TrainConfig:
     ema_decay: float = 0.999
     ema_warmup: int = 200
     checkpoint_every: int = 1000
+    # also checkpoint when this much wall time has passed since the last one, so an interrupted
+    # slow run (a loaded machine, a U-Net at 1 s per step) loses minutes, not 1000 steps
+    checkpoint_seconds: float = 300.0
     val_every: int = 500
     eval_every: int = 0  # evaluation hook period (0 = off)
     seed: int = 0
@@ -132,6 +135,7 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
         ema.load_state_dict(ck["ema_state_dict"])
         opt.load_state_dict(ck["optimizer"])
         step, wall = ck["step"], ck.get("train_seconds", 0.0)
+    _drop_log_after(log_path, step)  # records of an interrupted run past its last checkpoint (or all)
     n = len(next(iter(train_data.values())))
     if n == 0:
         raise UserError("the training set is empty")
@@ -158,7 +162,7 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
     with Progress(*columns, console=console, disable=not progress) as bar:
         task = bar.add_task(meta.get("name", "train"), total=cfg.steps, completed=step, loss="-", val="-", rate="-")
         t_last, s_last = time.perf_counter(), step
-        t_call = time.perf_counter()
+        t_call = t_ckpt = time.perf_counter()
         while step < cfg.steps:
             if (stop_at_step is not None and step >= stop_at_step) or \
                     (time_budget is not None and time.perf_counter() - t_call > time_budget):
@@ -183,15 +187,28 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
                 rec.update(eval_hook(step, ema.model))
             if rec:
                 log(rec)
-            if step % cfg.checkpoint_every == 0 or step == cfg.steps:
-                checkpoint(val)
             now = time.perf_counter()
+            if step % cfg.checkpoint_every == 0 or step == cfg.steps or now - t_ckpt >= cfg.checkpoint_seconds:
+                checkpoint(val)
+                t_ckpt = now
             if now - t_last > 1.0 or step == cfg.steps:
                 bar.update(task, completed=step, loss=f"{ema_loss:.4f}",
                            val="-" if val is None else f"{val:.4f}",
                            rate=f"{(step - s_last) / (now - t_last):.1f}")
                 t_last, s_last = now, step
     return ckpt_path
+
+
+def _drop_log_after(log_path: Path, step: int) -> None:
+    """Keep only the log records up to `step` (the checkpoint a run resumes from)."""
+    if not log_path.exists():
+        return
+    lines = log_path.read_text().splitlines()
+    kept = [line for line in lines if line.strip() and json.loads(line).get("step", 0) <= step]
+    if len(kept) != len(lines):
+        from fsdbench.data.storage import atomic_write_bytes
+
+        atomic_write_bytes(log_path, "".join(line + "\n" for line in kept).encode())
 
 
 def load_model(ckpt: dict, ema: bool = True):

@@ -76,7 +76,16 @@ class FSDMPPlanner(LearnedPlanner):
     #: (success 80 / 87 / 87 %); 10 inner steps instead of 5 gave 59.2 %, margin 0.05 34.5 %. The
     #: point mass takes 40 (their cost is a cost gradient each, no network evaluation); the Panda
     #: keeps 4 (untested there, and each step is a forward-kinematics gradient at every waypoint).
-    env_guide_defaults = {"simple2d": {"extra_steps": 40}, "dense2d": {"weight": 2.0, "extra_steps": 40}}
+    #: The Panda (6 validation queries x 40 samples, extra setting, N=64, 16k / 4k-step models): at
+    #: the point-mass weight 10, spheres3d guidance drove joints up to 9 rad past their limits (3.3 %
+    #: valid, 232 of 240 failing on limits); weight 0.3 / 1 / 3 gave 47.5 / 61.2 / 50.4 %, and with
+    #: the joint-limit hinge (weight 5) weight 2 / 3 gave 65.0 / 57.1 % (success 83 %). warehouse:
+    #: weight 1 / 3 / 10 gave 66.7 / 83.3 / 89.6 %; with the hinge 10 / 20 / 40 gave 91.2 / 97.1 /
+    #: 77.9 % (success 100 %). Guidance cost on 128 waypoints at any N (K = 32 modes are resolved by far fewer):
+    #: guided planning at N=1024 costs about what N=128 does instead of 16x N=64.
+    env_guide_defaults = {"simple2d": {"extra_steps": 40}, "dense2d": {"weight": 2.0, "extra_steps": 40},
+                          "spheres3d": {"weight": 2.0, "limits_weight": 5.0, "grid": 128},
+                          "warehouse": {"weight": 20.0, "limits_weight": 5.0, "grid": 128}}
 
     def guide_config(self) -> GuideConfig:
         return replace(GuideConfig(), **{**self.env_guide_defaults.get(self.env.name, {}),
@@ -89,7 +98,7 @@ class FSDMPPlanner(LearnedPlanner):
         if rho != 1.0:  # the linear grid is what rows written before the option existed used
             out["rho"] = rho
         if guide:
-            out["guide"] = asdict(self.guide_config())
+            out["guide"] = self.guide_config().settings()
         return out
 
     def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
@@ -100,7 +109,7 @@ class FSDMPPlanner(LearnedPlanner):
         model = self.load()
         gen, q_s, q_g = self.sampling_inputs(problem, n_samples)
         gcfg = self.guide_config() if guide else None
-        cost = TrajectoryCost(self.env, problem.setting, gcfg.margin, gcfg.smooth_weight) if guide else None
+        cost = TrajectoryCost.from_config(self.env, problem.setting, gcfg) if guide else None
         out = ddim_sample(model, q_s, q_g, N, steps=int(self.options.get("steps", self.ddim_steps)),
                           eta=float(self.options.get("eta", self.eta)), cost=cost, guide=gcfg, generator=gen,
                           rho=float(self.options.get("rho", self.rho)))
