@@ -55,6 +55,13 @@ class Planner:
         tuned defaults (guidance, sampler) add them, so a changed default redoes stored rows."""
         return {"options": {k: self.options[k] for k in sorted(self.options)}}
 
+    @staticmethod
+    def without_later_defaults(settings: dict, later: dict) -> dict:
+        """`settings` less the keys of options added after rows were stored (`later`: key -> the
+        value that reproduces the behaviour before the option), while they hold that value, so those
+        rows keep matching the settings id."""
+        return {k: v for k, v in settings.items() if k not in later or later[k] != v}
+
     def settings_id(self, guide: bool) -> str:
         import hashlib
         import json

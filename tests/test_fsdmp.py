@@ -12,6 +12,7 @@ from fsdbench.diffusion.guidance import GuideConfig, TrajectoryCost
 from fsdbench.diffusion.sampling import ddim_sample
 from fsdbench.errors import UserError
 from fsdbench.nn.fno import SpectralOperator
+from fsdbench.planner import Planner
 from fsdbench.registry import get_env, get_planner_class
 
 SMALL = dict(modes=8, width=16, layers=2, projection=32, time_embed=16)
@@ -255,8 +256,10 @@ def test_guidance_cost_grid_is_independent_of_N():
     at1024 = _guide(m, b0, q_s, q_g, 1024, cost, g, 2)
     assert torch.allclose(at64, at1024)
     # later guidance fields at their defaults leave a planner's settings (and stored rows) unchanged
-    assert set(GuideConfig().settings()) == set(asdict(GuideConfig())) - set(GuideConfig.LATER_FIELDS)
-    assert "grid" in GuideConfig(grid=128).settings()
+    keep = Planner.without_later_defaults
+    assert set(keep(asdict(GuideConfig()), GuideConfig.LATER_FIELDS)) == \
+        set(asdict(GuideConfig())) - set(GuideConfig.LATER_FIELDS)
+    assert "grid" in keep(asdict(GuideConfig(grid=128)), GuideConfig.LATER_FIELDS)
 
 def test_bad_model_settings():
     with pytest.raises(UserError):

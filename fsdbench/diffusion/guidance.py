@@ -9,7 +9,7 @@ joints past them.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 
@@ -39,12 +39,8 @@ class GuideConfig:
     # guidance cost independent of N
     grid: int = 0
 
-    #: fields added after results were stored: left out of a planner's settings while at these values,
-    #: so rows made before they existed keep matching
+    #: fields added after results were stored, with their off values (Planner.without_later_defaults)
     LATER_FIELDS = {"limits_weight": 0.0, "limits_margin": 0.03, "grid": 0}
-
-    def settings(self) -> dict:
-        return {k: v for k, v in asdict(self).items() if self.LATER_FIELDS.get(k, object()) != v}
 
     def cost_grid(self, N: int) -> int:
         return N if self.grid <= 0 else min(N, self.grid)

@@ -93,13 +93,10 @@ class FSDMPPlanner(LearnedPlanner):
 
     def settings(self, guide: bool) -> dict:
         out = {**super().settings(guide), "steps": int(self.options.get("steps", self.ddim_steps)),
-               "eta": float(self.options.get("eta", self.eta))}
-        rho = float(self.options.get("rho", self.rho))
-        if rho != 1.0:  # the linear grid is what rows written before the option existed used
-            out["rho"] = rho
+               "eta": float(self.options.get("eta", self.eta)), "rho": float(self.options.get("rho", self.rho))}
         if guide:
-            out["guide"] = self.guide_config().settings()
-        return out
+            out["guide"] = self.without_later_defaults(asdict(self.guide_config()), GuideConfig.LATER_FIELDS)
+        return self.without_later_defaults(out, {"rho": 1.0})  # rho = 1: the grid before the option
 
     def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
         from fsdbench.diffusion.guidance import TrajectoryCost
