@@ -125,6 +125,13 @@ def test_mpd_retrain_cli_train_and_plan(smoke_home, monkeypatch):
         planner.plan(Problem(env, "train", Q_S, Q_G), 2, 64)
     with pytest.raises(UserError, match="nearest supported: 96, 104"):
         planner.check_N(100)
+    # `fsdbench bench` times the resolutions that have a model and leaves the others out
+    from fsdbench.evaluation.bench import planning_times
+
+    times = planning_times("mpd-retrain", "simple2d", (64, 128), samples=2, repeats=1)
+    assert set(times) == {(False, 128), (True, 128), "scaled_from"}
+    with pytest.raises(UserError, match="fsdbench train mpd-retrain"):
+        planning_times("mpd-retrain", "simple2d", (64,), samples=2, repeats=1)
 
 
 # ---- MPD-Spline ------------------------------------------------------------------------------------

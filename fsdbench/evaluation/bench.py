@@ -76,22 +76,27 @@ def planning_times(method: str, env_name: str, Ns, samples: int = 100, repeats: 
 
     env = get_env(env_name)
     planner = get_planner_class(method)(env)
-    if getattr(planner, "learned", False):
-        planner.load()
     # A planner that optimises each sample on its own (GPMP: one factor graph per sample) is timed on
     # `bench_samples` samples and scaled to `samples`; the table says so.
     timed = min(samples, int(getattr(planner, "bench_samples", samples)))
     s, g = queries.load(env, "val", 1)
-    out = {}
+    out, missing = {}, None
     for guided, setting in ((False, "train"), (True, "extra")):
         for N in Ns:
             if not planner.supports(N):
                 continue
             pr = Problem(env, setting, s[0], g[0])
-            big = N >= 1024  # one timed run at large N (each takes seconds); warm-up happened at small N
+            try:  # untimed: loads the model for this N and builds its caches
+                planner.plan(pr, 1, N, guided)
+            except UserError as exc:  # untrained; mpd-retrain holds one checkpoint per N, so it skips the others
+                missing = exc
+                continue
+            big = N >= 1024  # one timed run at large N (each takes seconds)
             t = _median_time(lambda pr=pr, N=N, guided=guided: planner.plan(pr, timed, N, guided),
                              1 if big else repeats, warmup=0 if big else 1)
             out[(guided, N)] = t * samples / timed
+    if not out and missing is not None:
+        raise missing  # nothing trained: the caller reports it and skips the method
     out["scaled_from"] = timed if timed < samples else None
     return out
 
@@ -129,18 +134,20 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
         r = checker_throughput(env)
         say(f"checker {env}: {r:,.0f} configs/s")
         lines.append(f"| {env} | {r:,.0f} |")
-    lines += ["", "## Training step (batch 128, N=64)", "", "| method | env | params | step (ms) | GFLOP/s |",
-              "|---|---|---|---|---|"]
+    lines += ["", "## Training step (batch 128, at the method's training N)", "",
+              "| method | env | N | params | step (ms) | GFLOP/s |", "|---|---|---|---|---|---|"]
     from fsdbench.registry import get_planner_class
 
     for m in methods:
         cls = get_planner_class(m)
         if not hasattr(cls, "bench_model"):
             continue
+        # mpd-retrain exists to be trained at its target N (1024), so that is the step worth timing
+        N = int(getattr(cls, "default_N", None) or 64)
         for env in (envs_2d, "spheres3d"):
-            r = training_step(m, env)
-            say(f"train step {m} {env}: {r['step_ms']:.1f} ms, {r['gflops']:.1f} GFLOP/s")
-            lines.append(f"| {m} | {env} | {r['params']:,} | {r['step_ms']:.1f} | {r['gflops']:.1f} |")
+            r = training_step(m, env, N=N, repeats=20 if N <= 64 else 3)
+            say(f"train step {m} {env} N={N}: {r['step_ms']:.1f} ms, {r['gflops']:.1f} GFLOP/s")
+            lines.append(f"| {m} | {env} | {N} | {r['params']:,} | {r['step_ms']:.1f} | {r['gflops']:.1f} |")
     Ns = (32, 64, 128, 256, 512, 1024, 2048)
     lines += ["", f"## Planning time, 100 samples, {envs_2d} (seconds)", "",
               "| method | setting | " + " | ".join(f"N={n}" for n in Ns) + " |", "|---|---|" + "---|" * len(Ns)]
