@@ -68,6 +68,8 @@ class TemporalUNet(nn.Module):
             skips.append(h)
             h = down(h)
         h = self.mid2(self.mid1(h, emb), emb)
+        # one up level fewer than down levels, as in diffuser: the full-resolution skip is never used, so
+        # everything the head sees has passed through the first stride-2 downsample
         for b1, b2, up in self.ups:
             h = torch.cat([h, skips.pop()], dim=1)
             h = up(b2(b1(h, emb), emb))
