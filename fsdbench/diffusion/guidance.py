@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 
 from fsdbench.env import Environment
-from fsdbench.geometry.validity import collision_cost
+from fsdbench.geometry.validity import collision_cost, joint_limit_excess
 
 
 @dataclass(frozen=True)
@@ -50,9 +50,7 @@ class TrajectoryCost:
     def __init__(self, env: Environment, setting: str, margin: float, smooth_weight: float = 0.0,
                  limits_weight: float = 0.0, limits_margin: float = 0.03):
         self.env, self.setting, self.margin, self.smooth_weight = env, setting, margin, smooth_weight
-        self.limits_weight = limits_weight
-        self.q_lo = torch.as_tensor(env.robot.q_lower, dtype=torch.float32) + limits_margin
-        self.q_hi = torch.as_tensor(env.robot.q_upper, dtype=torch.float32) - limits_margin
+        self.limits_weight, self.limits_margin = limits_weight, limits_margin
 
     @classmethod
     def from_config(cls, env: Environment, setting: str, cfg: GuideConfig) -> TrajectoryCost:
@@ -62,8 +60,8 @@ class TrajectoryCost:
         """Cost per trajectory [B] for trajectories [B, N, dof] (differentiable)."""
         per_point = collision_cost(self.env, self.setting, x, margin=self.margin)
         if self.limits_weight:
-            lim = torch.relu(self.q_lo.to(x.dtype) - x) + torch.relu(x - self.q_hi.to(x.dtype))
-            per_point = per_point + self.limits_weight * lim.sum(dim=-1)
+            below, above = joint_limit_excess(self.env.robot, x, self.limits_margin)
+            per_point = per_point + self.limits_weight * (below + above).sum(dim=-1)
         c = per_point.mean(dim=-1)
         if self.smooth_weight:
             N = x.shape[1]

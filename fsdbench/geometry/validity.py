@@ -258,3 +258,14 @@ def collision_cost(env: Environment, setting: str, q, margin: float = 0.0, obsta
     if sd is not None:
         cost = cost + torch.relu(margin - sd).sum(dim=-1)
     return cost
+
+
+def joint_limit_excess(robot, q, eps: float = 0.0):
+    """How far each coordinate of q [..., dof] (torch) lies below q_lower + eps and above q_upper − eps:
+    two non-negative tensors shaped like q, zero inside the shrunk limits (each guidance cost applies
+    its own norm to them)."""
+    import torch
+
+    lo = (torch.as_tensor(robot.q_lower, dtype=torch.float32) + eps).to(q.dtype)
+    hi = (torch.as_tensor(robot.q_upper, dtype=torch.float32) - eps).to(q.dtype)
+    return torch.relu(lo - q), torch.relu(q - hi)

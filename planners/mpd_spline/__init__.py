@@ -199,15 +199,12 @@ class SplineGuide:
         self.margin, self.limits_eps, self.n_eval, self.duration = margin, limits_eps, int(n_eval), duration
         self.lr, self.scale_prior, self.max_perturb, self.clip_value = lr, scale_prior, max_perturb, clip_value
         self.n_guide_steps, self.start_fraction = int(n_guide_steps), float(start_fraction)
-        r = env.robot
-        self.q_lo = torch.as_tensor(r.q_lower, dtype=torch.float32) + limits_eps
-        self.q_hi = torch.as_tensor(r.q_upper, dtype=torch.float32) - limits_eps
 
     def n_active(self, n_steps: int) -> int:
         return math.ceil(self.start_fraction * n_steps)
 
     def cost(self, model: MPDSplineDiffusion, x, q_s, q_g):
-        from fsdbench.geometry.validity import collision_cost
+        from fsdbench.geometry.validity import collision_cost, joint_limit_excess
 
         B0, B1, B2 = (b.to(x.dtype) for b in model.basis(self.n_eval, 2))
         cp = model.control_points(x, q_s, q_g, clip=False)
@@ -216,7 +213,8 @@ class SplineGuide:
         if self.w_collision:
             per_point = per_point + self.w_collision * collision_cost(self.env, self.setting, q, margin=self.margin)
         if self.w_limits:
-            lim = 0.5 * (torch.relu(self.q_lo - q).norm(dim=-1) + torch.relu(q - self.q_hi).norm(dim=-1))
+            below, above = joint_limit_excess(self.env.robot, q, self.limits_eps)
+            lim = 0.5 * (below.norm(dim=-1) + above.norm(dim=-1))
             per_point = per_point + self.w_limits * lim
         if self.w_vel:
             per_point = per_point + self.w_vel * 0.5 * (B1 @ cp).norm(dim=-1)
