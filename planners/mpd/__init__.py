@@ -50,7 +50,7 @@ DURATION = 5.0  # trajectory duration (s), mpd-reference §5.1
 #: steps). Measured on the 2-core development machine while loaded, 1 thread: one training step at
 #: N = 1024, batch 128 takes 5.7-6.5 s (4.6M parameters; point mass and Panda alike) against 0.26-0.34 s
 #: at N = 64 (1.0M parameters), so 4000 steps are ~7 h per environment, about 4.5x the wall time of the
-#: 20,000-step N = 64 cpu budget. Idle, 2 threads (`fsdbench bench`): 3.0 s per step. The models in
+#: 20,000-step N = 64 cpu budget. Idle, 2 threads (`fsdbench bench`): 2.4-3.0 s per step. The models in
 #: results/ ran --steps 1000 (81 min each on one thread, two side by side): their samples are still noise.
 #: Override with --steps.
 RETRAIN_CPU_STEPS = 4000
