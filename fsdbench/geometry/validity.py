@@ -19,11 +19,17 @@ threshold 0.01, and the waypoint joint-limit check.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from fsdbench.env import Environment, check_setting
 from fsdbench.errors import UserError
+
+if TYPE_CHECKING:
+    import torch
+
+    from fsdbench.geometry.robots import Robot
 
 REASONS = ("valid", "limits", "obstacle", "self", "workspace")
 CHECKERS = ("exact", "mpd")
@@ -260,7 +266,7 @@ def collision_cost(env: Environment, setting: str, q, margin: float = 0.0, obsta
     return cost
 
 
-def joint_limit_excess(robot, q, eps: float = 0.0):
+def joint_limit_excess(robot: Robot, q: torch.Tensor, eps: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """How far each coordinate of q [..., dof] (torch) lies below q_lower + eps and above q_upper − eps:
     two non-negative tensors shaped like q, zero inside the shrunk limits (each guidance cost applies
     its own norm to them)."""

@@ -47,12 +47,10 @@ MPD_N = 64
 N_DIFFUSION = 25
 DURATION = 5.0  # trajectory duration (s), mpd-reference §5.1
 #: CPU-profile training budget of mpd-retrain above N = 64 (batch 128, checkpoint/validation every 250
-#: steps). Measured on the 2-core development machine while loaded, 1 thread: one training step at
-#: N = 1024, batch 128 takes 5.7-6.5 s (4.6M parameters; point mass and Panda alike) against 0.26-0.34 s
-#: at N = 64 (1.0M parameters), so 4000 steps are ~7 h per environment, about 4.5x the wall time of the
-#: 20,000-step N = 64 cpu budget. Idle, 2 threads (`fsdbench bench`): 2.4-3.0 s per step. The models in
-#: results/ ran --steps 1000 (81 min each on one thread, two side by side): their samples are still noise.
-#: Override with --steps.
+#: steps). One step at N = 1024 (4.6M parameters, point mass and Panda alike) takes 2.4-3.0 s idle on 2
+#: threads (`fsdbench bench`) and 4.9-6.5 s on one thread beside another job, so 4000 steps are 3-7 h per
+#: environment. The models in results/ ran --steps 1000 (81 min each) and still sample noise. Override
+#: with --steps.
 RETRAIN_CPU_STEPS = 4000
 
 
