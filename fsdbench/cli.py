@@ -250,6 +250,10 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
           seed: int = typer.Option(None, "--seed"),
           contexts: int = typer.Option(None, "--contexts",
                                        help="train on the dataset's first K contexts (data-scaling runs)"),
+          set_: list[str] = typer.Option(None, "--set", help="KEY=VALUE of the model or training config "
+                                         "(repeatable; fsdmp and its variants): a probe model in "
+                                         "models/<method>/<env>-set-..., its learning curve (--eval-every) "
+                                         "in its log.jsonl; the default model is untouched"),
           workdir: Path = WorkdirOpt):
     """Train a learned planner; re-running the same command resumes from the last checkpoint."""
     _set_workdir(workdir)
@@ -262,6 +266,17 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
         raise UserError(f"planner '{method}' has nothing to train")
     if N < 3:
         raise UserError(f"--N must be at least 3, got {N}")
+    extra = {}
+    if set_:
+        from fsdbench.config import parse_settings, settings_tag
+        from fsdbench.diffusion.training import TrainConfig
+
+        if cls.settable_config is None:
+            raise UserError(f"planner '{method}' takes no --set; planners that do: fsdmp and its variants")
+        # the keys with an option of their own are set by that option only
+        model_over, train_over = parse_settings(set_, cls.settable_config, TrainConfig,
+                                                exclude=("profile", "steps", "eval_every", "seed"))
+        extra = {**model_over, "train_overrides": train_over, "tag": settings_tag(set_)}
     console = _console()
     if env is None:
         from fsdbench.runtime import workdir as wd
@@ -277,7 +292,7 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
             get_env(n)
     for name in names:
         path = cls.train(name, profile=profile, steps=steps, N=N, console=console, eval_every=eval_every,
-                         dataset_profile=dataset_profile, seed=seed, contexts=contexts)
+                         dataset_profile=dataset_profile, seed=seed, contexts=contexts, **extra)
         console.print(f"checkpoint: {path}")
 
 

@@ -36,6 +36,46 @@ def to_dict(cfg) -> dict:
     return asdict(cfg)
 
 
+def _coerce(text: str, default):
+    """`text` as the type of a field's default value (bool, int, float, str or a tuple of floats)."""
+    if isinstance(default, bool):
+        if text.lower() in ("true", "1", "yes", "on"):
+            return True
+        if text.lower() in ("false", "0", "no", "off"):
+            return False
+        raise ValueError("expected true or false")
+    if isinstance(default, tuple):
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    return type(default)(text)
+
+
+def parse_settings(pairs: list[str], *config_classes: type, exclude: tuple[str, ...] = ()) -> list[dict]:
+    """`["alpha=0.75", "weight_decay=0.1"]` → one override dict per config class, each value
+    converted to the type of the field it sets. An unknown key, one in `exclude` (set by its own
+    option) or a bad value is a UserError."""
+    defaults = [{f.name: getattr(cls(), f.name) for f in fields(cls) if f.name not in exclude}
+                for cls in config_classes]
+    out: list[dict] = [{} for _ in config_classes]
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        key = key.strip()
+        where = next((i for i, d in enumerate(defaults) if key in d), None)
+        if not sep or where is None:
+            valid = sorted(k for d in defaults for k in d)
+            raise UserError(f"--set wants KEY=VALUE with KEY one of: {', '.join(valid)} (got '{pair}')")
+        try:
+            out[where][key] = _coerce(text.strip(), defaults[where][key])
+        except ValueError as exc:
+            raise UserError(f"--set {key}: cannot read '{text}' ({exc})") from None
+    return out
+
+
+def settings_tag(pairs: list[str]) -> str:
+    """A model-directory suffix naming the settings, e.g. `set-alpha0.75-weight_decay0.1`."""
+    parts = [p.replace("=", "").replace(",", "_").replace("/", "_").replace(" ", "") for p in sorted(pairs)]
+    return "set-" + "-".join(parts) if parts else ""
+
+
 @dataclass(frozen=True)
 class DatasetConfig:
     """Expert dataset: per context (start-goal pair) `per_context` RRTConnect runs refined by GPMP."""

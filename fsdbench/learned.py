@@ -30,6 +30,9 @@ class LearnedPlanner(Planner):
 
     learned = True
     model_tag: str = ""
+    #: the model-config dataclass whose fields `fsdbench train --set KEY=VALUE` may set, next to the
+    #: TrainConfig fields; None: the planner's train() takes no --set
+    settable_config: type | None = None
 
     def __init__(self, env, checkpoint: Path | None = None, **options):
         super().__init__(env, **options)

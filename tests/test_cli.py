@@ -69,6 +69,10 @@ COMMANDS: dict[str, tuple[list[str], bool]] = {
     "dataset-bad-shard": (["dataset", "--env", "simple2d", "--shard", "3/2"], False),
     "train-bad-profile": (["train", "fsdmp", "--env", "simple2d", "--profile", "bogus"], False),
     "train-not-learned": (["train", "linear", "--env", "simple2d"], False),
+    "train-set-unknown": (["train", "fsdmp", "--env", "simple2d", "--set", "bogus=1"], False),
+    "train-set-own-option": (["train", "fsdmp", "--env", "simple2d", "--set", "steps=5"], False),
+    "train-set-bad-value": (["train", "fsdmp", "--env", "simple2d", "--set", "alpha=x"], False),
+    "train-set-not-settable": (["train", "mpd", "--env", "simple2d", "--set", "lr=1e-4"], False),
     "plan-fsdmp-no-model": (["plan", "--method", "fsdmp", "--env", "simple2d", "--query", "0"], False),
     "unknown-option": (["envs", "--bogus"], False),
     "plugin-envs": (["envs"], True),
@@ -333,6 +337,10 @@ def test_unknown_env_lists_valid_names(cli):
         ("dataset-bad-shard", "3/2"),
         ("train-bad-profile", "'bogus'"),
         ("train-not-learned", "'linear'"),
+        ("train-set-unknown", "weight_decay"),
+        ("train-set-own-option", "'steps=5'"),
+        ("train-set-bad-value", "'x'"),
+        ("train-set-not-settable", "takes no --set"),
     ],
 )
 def test_bad_input(cli, name, expect):

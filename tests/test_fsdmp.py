@@ -129,6 +129,35 @@ def test_training_lowers_val_loss_and_resume_is_exact(smoke_simple2d, tmp_path, 
 
 
 
+def test_set_overrides_reach_a_tagged_probe_model(smoke_simple2d, tmp_path, monkeypatch):
+    """`fsdbench train --set` values are typed by the config field they set, land in the saved
+    model and training configs, and the probe trains into its own directory."""
+    import shutil
+
+    from fsdbench.config import parse_settings, settings_tag
+    from fsdbench.diffusion.checkpoint import load_checkpoint
+    from fsdbench.diffusion.function_space import FSDConfig
+    from fsdbench.diffusion.training import TrainConfig
+
+    pairs = ["alpha=0.75", "weight_decay=0.1", "white=false", "clearance_scales=0.05,0.2"]
+    model_over, train_over = parse_settings(pairs, FSDConfig, TrainConfig)
+    assert model_over == {"alpha": 0.75, "white": False, "clearance_scales": (0.05, 0.2)}
+    assert train_over == {"weight_decay": 0.1}
+    with pytest.raises(UserError, match="KEY one of"):
+        parse_settings(["seed=3"], FSDConfig, TrainConfig, exclude=("seed",))
+    home, _ = smoke_simple2d
+    shutil.copytree(home / "datasets", tmp_path / "datasets")
+    monkeypatch.setenv("FSDBENCH_HOME", str(tmp_path))
+    tag = settings_tag(pairs[:2])
+    path = get_planner_class("fsdmp").train("simple2d", profile="smoke", steps=3, progress=False,
+                                            train_overrides=train_over, tag=tag, alpha=0.75,
+                                            **SMALL)
+    assert path.parent == tmp_path / "models" / "fsdmp" / "simple2d-set-alpha0.75-weight_decay0.1"
+    ck = load_checkpoint(path)
+    assert ck["init_args"]["config"]["alpha"] == 0.75 and ck["train_config"]["weight_decay"] == 0.1
+    assert not (tmp_path / "models" / "fsdmp" / "simple2d").exists()
+
+
 def test_a_killed_training_resumes_from_its_timed_checkpoint(tmp_path, monkeypatch):
     """With wall-time checkpoints (here after every step) a run killed between the step-count
     checkpoints resumes from its last step and ends where an uninterrupted run ends; log records

@@ -30,6 +30,7 @@ class FSDMPPlanner(LearnedPlanner):
     name = "fsdmp"
     description = "FSD-MP: function-space diffusion, DST-FNO, trained at N=64, sampled at any N"
     model_overrides: dict = {}
+    settable_config = FSDConfig
     #: sampling defaults (chosen on validation queries; README "FSD-MP defaults")
     ddim_steps = 25
     # η = 1 re-noises from x̂₀ at every step (fsdbench.diffusion.sampling). On the 15k-step simple2d
@@ -120,7 +121,8 @@ class FSDMPPlanner(LearnedPlanner):
               dataset_profile: str | None = None, seed: int | None = None, contexts: int | None = None,
               stop_at_step: int | None = None,
               time_budget: float | None = None, segments: int | None = None, reverse: bool | None = None,
-              splices: int | None = None, **model_overrides):
+              splices: int | None = None, train_overrides: dict | None = None, tag: str = "",
+              **model_overrides):
         import torch
 
         from fsdbench import spectral
@@ -132,7 +134,8 @@ class FSDMPPlanner(LearnedPlanner):
         torch_setup()
         env = get_env(env_name)
         cfg = cls.model_config(**model_overrides)
-        tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed)
+        tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed,
+                                       **(train_overrides or {}))
         data = training_dataset(env_name, dataset_profile or profile, contexts)
         x = torch.as_tensor(data.at_resolution(N))
         q_s = torch.as_tensor(data.start, dtype=torch.float32)
@@ -163,7 +166,7 @@ class FSDMPPlanner(LearnedPlanner):
         meta = training_meta(cls.name, env_name, data, N, profile, segments=segments, reverse=reverse,
                              splices=splices)
         hook = curve_hook(cls, env, tcfg)
-        out_dir = model_dir(cls.name, env_name)
+        out_dir = model_dir(cls.name, env_name, tag)
         if console:
             console.print(f"{cls.name} on {env_name}: {len(train_data['b0'])} train / {len(val_data['b0'])} val "
                           f"trajectories from {data.id}; {sum(p.numel() for p in model.parameters()):,} "
