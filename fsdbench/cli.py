@@ -272,7 +272,10 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
         from fsdbench.diffusion.training import TrainConfig
 
         if cls.settable_config is None:
-            raise UserError(f"planner '{method}' takes no --set; planners that do: fsdmp and its variants")
+            from fsdbench.registry import planner_names
+
+            takers = [n for n in planner_names() if getattr(get_planner_class(n), "settable_config", None)]
+            raise UserError(f"planner '{method}' takes no --set; planners that do: {', '.join(takers)}")
         # the keys with an option of their own are set by that option only
         model_over, train_over = parse_settings(set_, cls.settable_config, TrainConfig,
                                                 exclude=("profile", "steps", "eval_every", "seed"))
