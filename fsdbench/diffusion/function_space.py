@@ -46,8 +46,7 @@ class FSDConfig:
     # the paper's "comparable parameter count" (32 would give 1.05M, `width` = 64 gave 4.0M)
     unet_base: int = 24
     # Matérn noise C = σ²(−Δ + κ²)^(−α), σ² normalised so c_1 = 1; white=True is the ablation.
-    # α sweep (simple2d, 9k steps, val queries 20 x 20, N=64): 0.6 / 0.75 / 1 / 1.5 / 2 gave
-    # 55.2 / 66.5 / 62.3 / 54.0 / 50.0 % (README, "FSD-MP")
+    # α = 1 from a sweep 0.6–2 on validation queries (README, "FSD-MP"; RESULTS.md item 12)
     alpha: float = 1.0
     kappa: float = 3.14159
     white: bool = False
