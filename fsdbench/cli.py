@@ -182,6 +182,10 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
             contexts: int = typer.Option(None, "--contexts", help="override the number of contexts"),
             per_context: int = typer.Option(None, "--per-context", help="override trajectories per context"),
             seed: int = typer.Option(None, "--seed"),
+            clearance: float = typer.Option(None, "--clearance",
+                                            help="cutoff c beyond the collision radius for start/goal, RRT "
+                                                 "and the GPMP hinge (default: the reference's, 0.02 point "
+                                                 "mass / 0.05 Panda)"),
             workers: int = typer.Option(1, "--workers", help="processes"),
             shard: str = typer.Option(None, "--shard", help="i/n: build the i-th of n disjoint parts"),
             stats: bool = typer.Option(False, "--stats", help="print statistics of the existing dataset"),
@@ -199,7 +203,7 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
         from fsdbench.registry import get_env
 
         cfg = DatasetConfig.for_env(profile, get_env(name).robot_name, contexts=contexts,
-                                    per_context=per_context, seed=seed)
+                                    per_context=per_context, seed=seed, clearance=clearance)
         root = ds_mod.dataset_dir(name, cfg)
         if not (stats or plot or export):
             ds_mod.build(name, cfg, workers=workers, shard=shard, console=console)

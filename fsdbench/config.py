@@ -90,6 +90,10 @@ class DatasetConfig:
     rrt_range: float = 0.0  # 0 = OMPL default (a fraction of the space extent)
     start_goal_tries: int = 1000
     gpmp_max_iters: int = 100
+    # Cutoff c of start/goal sampling, RRTConnect and the GPMP hinge; None = the robot's (the
+    # reference's 0.02 point mass / 0.05 Panda). Larger c gives the learner slack against its
+    # own low-noise error (RESULTS.md, "Dataset clearance").
+    clearance: float | None = None
 
     @classmethod
     def for_env(cls, profile: str, robot_name: str, **overrides) -> DatasetConfig:
@@ -107,4 +111,7 @@ class DatasetConfig:
             raise UserError("--contexts must be at least 1")
         if "per_context" in overrides and overrides["per_context"] < 1:
             raise UserError("--per-context must be at least 1")
+        if "clearance" in overrides and not 0.0 <= overrides["clearance"] <= 0.2:
+            raise UserError(f"--clearance must lie in [0, 0.2] (a margin beyond the robot's collision "
+                            f"radius), got {overrides['clearance']}")
         return apply_overrides(cfg, **overrides)

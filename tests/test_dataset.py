@@ -71,6 +71,35 @@ def test_bad_shard(spec):
         ds.parse_shard(spec)
 
 
+def _obstacle_clearance(env, trajs) -> np.ndarray:
+    """Per path, the least signed distance of any waypoint to the training obstacles."""
+    import torch
+
+    sd = env.obstacles("train").sdf(torch.as_tensor(trajs, dtype=torch.float64))
+    return sd.amin(dim=-1).numpy()
+
+
+def test_clearance_keeps_paths_farther_from_obstacles_and_the_default_key(workdir):
+    env = get_env("simple2d")
+    default = DatasetConfig.for_env("smoke", "pointmass", contexts=3, per_context=4)
+    wide = DatasetConfig.for_env("smoke", "pointmass", contexts=3, per_context=4, clearance=0.06)
+    assert ds.config_key(default) == ds.config_key(DatasetConfig.for_env("smoke", "pointmass", contexts=3,
+                                                                           per_context=4, clearance=None))
+    assert ds.dataset_dir("simple2d", wide) != ds.dataset_dir("simple2d", default)
+    near = _check_dataset("simple2d", ds.build("simple2d", default, progress=False))
+    far = _check_dataset("simple2d", ds.build("simple2d", wide, progress=False))
+    # the GPMP hinge is soft, so only the bulk of the paths is held to radius + c (0.01 + 0.06)
+    robot_radius = float(env.robot.sphere_radii[0])
+    assert np.median(_obstacle_clearance(env, far.trajs)) > robot_radius + 0.045
+    assert np.median(_obstacle_clearance(env, far.trajs)) > np.median(_obstacle_clearance(env, near.trajs))
+
+
+@pytest.mark.parametrize("c", [-0.01, 0.5])
+def test_bad_clearance(c):
+    with pytest.raises(UserError, match="clearance"):
+        DatasetConfig.for_env("cpu", "pointmass", clearance=c)
+
+
 def test_bad_contexts():
     with pytest.raises(UserError):
         DatasetConfig.for_env("cpu", "pointmass", contexts=0)

@@ -46,6 +46,8 @@ def config_key(cfg: DatasetConfig) -> str:
     """Hash of everything that determines a context's content (not the number of contexts)."""
     d = asdict(cfg)
     d.pop("contexts")
+    if d["clearance"] is None:  # added later: datasets built before it keep their key
+        d.pop("clearance")
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:8]
 
 
@@ -106,13 +108,14 @@ def generate_context(env_name: str, cfg: DatasetConfig, ctx: int) -> dict:
     timings = {}
 
     t = time.perf_counter()
-    cutoff = ValidityChecker(env, "train", margin=robot.dataset_cutoff)
+    clearance = robot.dataset_cutoff if cfg.clearance is None else cfg.clearance
+    cutoff = ValidityChecker(env, "train", margin=clearance)
     q_start, q_goal = sample_start_goal(cutoff, robot, rng, cfg.start_goal_tries, robot.start_goal_threshold)
     timings["start_goal"] = time.perf_counter() - t
 
     t = time.perf_counter()
     rrt = RRTConnectPlanner(robot.q_lower, robot.q_upper,
-                            _state_checker(env, "train", robot.dataset_cutoff, cutoff),
+                            _state_checker(env, "train", clearance, cutoff),
                             cutoff.segment_valid, cfg.rrt_range)
     inits, rrt_failures, rrt_seconds = [], 0, []
     for _ in range(cfg.per_context):
@@ -127,7 +130,8 @@ def generate_context(env_name: str, cfg: DatasetConfig, ctx: int) -> dict:
     timings["rrt"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    gcfg = gpmp.GPMPConfig.for_robot(robot.name, n_support=cfg.n_support, max_iters=cfg.gpmp_max_iters)
+    gcfg = gpmp.GPMPConfig.for_robot(robot.name, n_support=cfg.n_support, max_iters=cfg.gpmp_max_iters,
+                                     obst_eps=clearance)
     results = [gpmp.optimize(env, "train", q_start, q_goal, init, gcfg) for init in inits]
     pos = np.stack([r.positions for r in results])
     vel = np.stack([r.velocities for r in results])
