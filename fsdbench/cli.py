@@ -219,7 +219,9 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
             plot.parent.mkdir(parents=True, exist_ok=True)
             sel = data.trajs[:: max(1, len(data.trajs) // 200)]
             environment_figure(data_env := get_env(name), "train", trajs=sel,
-                               title=f"{data_env.name}: {len(data.trajs)} trajectories").savefig(plot, dpi=120)
+                               title=f"{data_env.name}: {len(data.trajs)} trajectories"
+                                     + (f" (clearance {cfg.clearance})" if cfg.clearance is not None else "")
+                               ).savefig(plot, dpi=120)
             console.print(f"wrote {plot}")
         if export:
             ds_mod.export(data, export)
