@@ -83,8 +83,9 @@ def test_clearance_keeps_paths_farther_from_obstacles_and_the_default_key(workdi
     env = get_env("simple2d")
     default = DatasetConfig.for_env("smoke", "pointmass", contexts=3, per_context=4)
     wide = DatasetConfig.for_env("smoke", "pointmass", contexts=3, per_context=4, clearance=0.06)
-    assert ds.config_key(default) == ds.config_key(DatasetConfig.for_env("smoke", "pointmass", contexts=3,
-                                                                           per_context=4, clearance=None))
+    # the cpu datasets behind Table I (per_query.csv's dataset_id) keep their keys
+    assert ds.config_key(DatasetConfig.for_env("cpu", "pointmass")) == "e9c1e06f"
+    assert ds.config_key(DatasetConfig.for_env("cpu", "panda")) == "6f3acd86"
     assert ds.dataset_dir("simple2d", wide) != ds.dataset_dir("simple2d", default)
     near = _check_dataset("simple2d", ds.build("simple2d", default, progress=False))
     far = _check_dataset("simple2d", ds.build("simple2d", wide, progress=False))
