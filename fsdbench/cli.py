@@ -186,6 +186,9 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
                                             help="cutoff c beyond the collision radius for start/goal, RRT "
                                                  "and the GPMP hinge (default: the reference's, 0.02 point "
                                                  "mass / 0.05 Panda)"),
+            gpmp_clearance: float = typer.Option(None, "--gpmp-clearance",
+                                                 help="cutoff of the GPMP hinge only (start/goal and RRT keep "
+                                                      "--clearance or the default)"),
             workers: int = typer.Option(1, "--workers", help="processes"),
             shard: str = typer.Option(None, "--shard", help="i/n: build the i-th of n disjoint parts"),
             stats: bool = typer.Option(False, "--stats", help="print statistics of the existing dataset"),
@@ -203,7 +206,8 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
         from fsdbench.registry import get_env
 
         cfg = DatasetConfig.for_env(profile, get_env(name).robot_name, contexts=contexts,
-                                    per_context=per_context, seed=seed, clearance=clearance)
+                                    per_context=per_context, seed=seed, clearance=clearance,
+                                    gpmp_clearance=gpmp_clearance)
         root = ds_mod.dataset_dir(name, cfg)
         if not (stats or plot or export):
             ds_mod.build(name, cfg, workers=workers, shard=shard, console=console)
@@ -221,6 +225,8 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
             environment_figure(data_env := get_env(name), "train", trajs=sel,
                                title=f"{data_env.name}: {len(data.trajs)} trajectories"
                                      + (f" (clearance {cfg.clearance})" if cfg.clearance is not None else "")
+                                     + (f" (GPMP clearance {cfg.gpmp_clearance})"
+                                        if cfg.gpmp_clearance is not None else "")
                                ).savefig(plot, dpi=120)
             console.print(f"wrote {plot}")
         if export:

@@ -94,6 +94,10 @@ class DatasetConfig:
     # reference's 0.02 point mass / 0.05 Panda). Larger c gives the learner slack against its
     # own low-noise error (RESULTS.md, "Dataset clearance").
     clearance: float | None = None
+    # Cutoff of the GPMP hinge alone; None = `clearance`. Start/goal and RRT keep the cutoff above,
+    # so the contexts stay those of the evaluation queries (which may start close to an obstacle)
+    # while the soft hinge still pushes paths out wherever the free space allows.
+    gpmp_clearance: float | None = None
 
     @classmethod
     def for_env(cls, profile: str, robot_name: str, **overrides) -> DatasetConfig:
@@ -111,7 +115,8 @@ class DatasetConfig:
             raise UserError("--contexts must be at least 1")
         if "per_context" in overrides and overrides["per_context"] < 1:
             raise UserError("--per-context must be at least 1")
-        if "clearance" in overrides and not 0.0 <= overrides["clearance"] <= 0.2:
-            raise UserError(f"--clearance must lie in [0, 0.2] (a margin beyond the robot's collision "
-                            f"radius), got {overrides['clearance']}")
+        for key in ("clearance", "gpmp_clearance"):
+            if key in overrides and not 0.0 <= overrides[key] <= 0.2:
+                raise UserError(f"--{key.replace('_', '-')} must lie in [0, 0.2] (a margin beyond the robot's "
+                                f"collision radius), got {overrides[key]}")
         return apply_overrides(cfg, **overrides)

@@ -93,12 +93,23 @@ def test_clearance_keeps_paths_farther_from_obstacles_and_the_default_key(workdi
     robot_radius = float(env.robot.sphere_radii[0])
     assert np.median(_obstacle_clearance(env, far.trajs)) > robot_radius + 0.045
     assert np.median(_obstacle_clearance(env, far.trajs)) > np.median(_obstacle_clearance(env, near.trajs))
+    # --gpmp-clearance moves only the hinge: the same contexts as the default, paths pushed farther out
+    hinge = DatasetConfig.for_env("smoke", "pointmass", contexts=3, per_context=4, gpmp_clearance=0.06)
+    assert ds.dataset_dir("simple2d", hinge) not in (ds.dataset_dir("simple2d", default),
+                                                    ds.dataset_dir("simple2d", wide))
+    pushed = _check_dataset("simple2d", ds.build("simple2d", hinge, progress=False))
+    for c in range(3):
+        np.testing.assert_array_equal(pushed.start[pushed.context == c][0], near.start[near.context == c][0])
+        np.testing.assert_array_equal(pushed.goal[pushed.context == c][0], near.goal[near.context == c][0])
+    assert np.median(_obstacle_clearance(env, pushed.trajs)) > np.median(_obstacle_clearance(env, near.trajs)) + 0.02
 
 
 @pytest.mark.parametrize("c", [-0.01, 0.5])
 def test_bad_clearance(c):
     with pytest.raises(UserError, match="clearance"):
         DatasetConfig.for_env("cpu", "pointmass", clearance=c)
+    with pytest.raises(UserError, match="gpmp-clearance"):
+        DatasetConfig.for_env("cpu", "pointmass", gpmp_clearance=c)
 
 
 def test_bad_contexts():

@@ -46,8 +46,9 @@ def config_key(cfg: DatasetConfig) -> str:
     """Hash of everything that determines a context's content (not the number of contexts)."""
     d = asdict(cfg)
     d.pop("contexts")
-    if d["clearance"] is None:  # added later: datasets built before it keep their key
-        d.pop("clearance")
+    for key in ("clearance", "gpmp_clearance"):  # added later: datasets built before them keep their key
+        if d[key] is None:
+            d.pop(key)
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:8]
 
 
@@ -131,7 +132,7 @@ def generate_context(env_name: str, cfg: DatasetConfig, ctx: int) -> dict:
 
     t = time.perf_counter()
     gcfg = gpmp.GPMPConfig.for_robot(robot.name, n_support=cfg.n_support, max_iters=cfg.gpmp_max_iters,
-                                     obst_eps=clearance)
+                                     obst_eps=clearance if cfg.gpmp_clearance is None else cfg.gpmp_clearance)
     results = [gpmp.optimize(env, "train", q_start, q_goal, init, gcfg) for init in inits]
     pos = np.stack([r.positions for r in results])
     vel = np.stack([r.velocities for r in results])
