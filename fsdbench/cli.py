@@ -460,6 +460,10 @@ def table(which: str = typer.Option("all", "--which", help="benchmark | ablation
           out: Path = typer.Option(None, "--out"), store: Path = typer.Option(None, "--store"),
           queries: int = typer.Option(None, "--queries",
                                       help="use only the first Q queries of each cell (same queries in every cell)"),
+          endpoint_clearance: float = typer.Option(
+              None, "--endpoint-clearance",
+              help="instead: each cell's valid rate split by whether both endpoints of a query lie more "
+                   "than c beyond the collision radius ('far') or not ('near')"),
           workdir: Path = WorkdirOpt):
     """Table I (benchmark) and Table II (ablation) from the results store."""
     _set_workdir(workdir)
@@ -469,12 +473,26 @@ def table(which: str = typer.Option("all", "--which", help="benchmark | ablation
         raise UserError(f"unknown format '{fmt}'; valid: md, csv, latex")
     if queries is not None and queries < 1:
         raise UserError(f"--queries must be at least 1, got {queries}")
-    from fsdbench.evaluation.tables import mixed_checkpoints, render
+    if endpoint_clearance is not None and not 0.0 <= endpoint_clearance <= 0.5:
+        raise UserError(f"--endpoint-clearance must lie in [0, 0.5], got {endpoint_clearance}")
+    from fsdbench.evaluation.tables import (
+        endpoint_clearance_split,
+        first_queries,
+        mixed_checkpoints,
+        render,
+        to_markdown,
+    )
 
     rows = _store(store).rows()
     for line in mixed_checkpoints(rows):  # stderr, so the table on stdout stays clean
         typer.echo(f"warning: {line}; re-run `fsdbench eval` for that cell", err=True)
-    text = render(rows, which, fmt, vs_paper, queries=queries)
+    if endpoint_clearance is not None:
+        if not len(rows):
+            raise UserError("the results store is empty; run `fsdbench eval` first")
+        split = endpoint_clearance_split(first_queries(rows, queries), endpoint_clearance)
+        text = split.to_csv(index=False) if fmt == "csv" else to_markdown(split)
+    else:
+        text = render(rows, which, fmt, vs_paper, queries=queries)
     if out:
         from fsdbench.data.storage import atomic_write_bytes
 

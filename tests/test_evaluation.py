@@ -6,7 +6,7 @@ import pandas as pd
 from fsdbench.evaluation import queries
 from fsdbench.evaluation.runner import EvalSpec, run
 from fsdbench.evaluation.store import ResultStore
-from fsdbench.evaluation.tables import aggregate, render
+from fsdbench.evaluation.tables import aggregate, endpoint_clearance_split, render
 from fsdbench.geometry.validity import ValidityChecker
 from fsdbench.registry import get_env, get_planner_class
 
@@ -164,3 +164,18 @@ def test_table_flags_cells_mixing_checkpoints():
     assert mixed_checkpoints(rows) == []
     rows.loc[(rows["method"] == "fsdmp") & (rows["N"] == 64) & (rows["query"] == 3), "checkpoint_id"] = "b"
     assert mixed_checkpoints(rows) == ["simple2d fsdmp train N=64: rows from 2 checkpoints"]
+
+
+def test_endpoint_clearance_split_partitions_queries_by_their_endpoints(workdir):
+    env = get_env("simple2d")
+    starts, goals = queries.load(env, "eval", 30)
+    rows = pd.DataFrame({"env": "simple2d", "method": "fsdmp", "setting": "train", "N": 64,
+                         "query": np.arange(30), "valid": np.linspace(0, 1, 30)})
+    split = endpoint_clearance_split(rows, 0.05).iloc[0]
+    far = ValidityChecker(env, "train", margin=0.05)
+    is_far = far.configs_valid(starts) & far.configs_valid(goals)
+    assert 0 < split["far queries"] == is_far.sum() and split["near queries"] == 30 - is_far.sum() > 0
+    np.testing.assert_allclose(split["far valid"], 100 * rows["valid"][is_far].mean(), atol=0.05)
+    np.testing.assert_allclose(split["near valid"], 100 * rows["valid"][~is_far].mean(), atol=0.05)
+    # a zero cutoff puts every query (all collision-free at the dataset cutoff) on the far side
+    assert endpoint_clearance_split(rows, 0.0).iloc[0]["far queries"] == 30

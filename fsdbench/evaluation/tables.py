@@ -160,6 +160,31 @@ def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bo
     return "\n".join(parts)
 
 
+def endpoint_clearance_split(rows: pd.DataFrame, clearance: float) -> pd.DataFrame:
+    """Valid rate per cell, split by whether a query's start and goal both lie more than `clearance`
+    beyond the robot's collision radius in the cell's setting: it shows how much of a cell's loss
+    sits on queries that begin or end close to an obstacle (a dataset built with a wider cutoff
+    never starts there)."""
+    from fsdbench.evaluation import queries as query_sets
+    from fsdbench.geometry.validity import ValidityChecker
+    from fsdbench.registry import get_env
+
+    out = []
+    for (env_name, setting), g in rows.groupby(["env", "setting"]):
+        env = get_env(env_name)
+        starts, goals = query_sets.load(env, "eval", int(g["query"].max()) + 1)
+        checker = ValidityChecker(env, setting, margin=clearance)
+        far = checker.configs_valid(starts) & checker.configs_valid(goals)
+        for (method, N), cell in g.groupby(["method", "N"]):
+            is_far = far[cell["query"].to_numpy(dtype=int)]
+            rec = {"env": env_name, "method": method, "setting": setting, "N": int(N)}
+            for part, mask in (("far", is_far), ("near", ~is_far)):
+                rec[f"{part} queries"] = int(mask.sum())
+                rec[f"{part} valid"] = round(100 * float(cell["valid"][mask].mean()), 1) if mask.any() else math.nan
+            out.append(rec)
+    return pd.DataFrame(out)
+
+
 def valid_rate_curve(rows: pd.DataFrame, env: str, method: str, setting: str = "train") -> dict[int, float]:
     agg = aggregate(rows)
     m = agg[(agg.env == env) & (agg.method == method) & (agg.setting == setting)]
