@@ -415,6 +415,17 @@ def _store(store: Path | None):
     return ResultStore(store or wd() / "store")
 
 
+def _store_rows(store: Path | None):
+    """The rows of a results store, or of a consolidated per-query CSV (e.g. results/per_query.csv)."""
+    if store is not None and store.suffix == ".csv":
+        import pandas as pd
+
+        if not store.is_file():
+            raise UserError(f"no per-query CSV at {store}")
+        return pd.read_csv(store)
+    return _store(store).rows()
+
+
 @app.command("eval")
 def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
              methods: str = typer.Option("all", "--methods", help="all | ablation | m1,m2"),
@@ -457,7 +468,8 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
 def table(which: str = typer.Option("all", "--which", help="benchmark | ablation | all"),
           fmt: str = typer.Option("md", "--format", help="md | csv | latex"),
           vs_paper: bool = typer.Option(False, "--vs-paper", help="paper figure and difference next to ours"),
-          out: Path = typer.Option(None, "--out"), store: Path = typer.Option(None, "--store"),
+          out: Path = typer.Option(None, "--out"), store: Path = typer.Option(
+              None, "--store", help="results store, or a per-query CSV such as results/per_query.csv"),
           queries: int = typer.Option(None, "--queries",
                                       help="use only the first Q queries of each cell (same queries in every cell)"),
           endpoint_clearance: float = typer.Option(
@@ -483,7 +495,7 @@ def table(which: str = typer.Option("all", "--which", help="benchmark | ablation
         to_markdown,
     )
 
-    rows = _store(store).rows()
+    rows = _store_rows(store)
     for line in mixed_checkpoints(rows):  # stderr, so the table on stdout stays clean
         typer.echo(f"warning: {line}; re-run `fsdbench eval` for that cell", err=True)
     if endpoint_clearance is not None:
@@ -557,7 +569,7 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
     if what in ("ablation", "all"):
         from fsdbench.evaluation.tables import ABL_METHODS, METHOD_TITLES, first_queries, valid_rate_curve
 
-        rows = first_queries(_store(store).rows(), n_queries)
+        rows = first_queries(_store_rows(store), n_queries)
         if len(rows):
             curves = {METHOD_TITLES[m]: valid_rate_curve(rows, env, m) for m in ABL_METHODS}
             plots.valid_vs_N_figure(curves, f"{env}: valid rate vs N (prior only)").savefig(

@@ -3,6 +3,7 @@
 import numpy as np
 import pandas as pd
 
+from fsdbench.errors import UserError
 from fsdbench.evaluation import queries
 from fsdbench.evaluation.runner import EvalSpec, run
 from fsdbench.evaluation.store import ResultStore
@@ -179,3 +180,23 @@ def test_endpoint_clearance_split_partitions_queries_by_their_endpoints(workdir)
     np.testing.assert_allclose(split["near valid"], 100 * rows["valid"][~is_far].mean(), atol=0.05)
     # a zero cutoff puts every query (all collision-free at the dataset cutoff) on the far side
     assert endpoint_clearance_split(rows, 0.0).iloc[0]["far queries"] == 30
+
+
+def test_table_reads_a_consolidated_csv_like_the_store(tmp_path):
+    from typer.testing import CliRunner
+
+    from fsdbench.cli import app
+
+    store = ResultStore(tmp_path / "store")
+    for rec in _hand_rows().to_dict("records"):
+        store.write(rec)
+    store.consolidate(tmp_path / "per_query.csv")
+    runner = CliRunner()
+    from_store = runner.invoke(app, ["table", "--which", "benchmark", "--store", str(store.root)])
+    from_csv = runner.invoke(app, ["table", "--which", "benchmark", "--store", str(tmp_path / "per_query.csv")])
+    assert from_store.exit_code == from_csv.exit_code == 0
+    assert "| Simple2D | FSD-MP | 90.0 | 90.0 | 90.0 | 80.0 |" in from_csv.output
+    assert from_csv.output == from_store.output
+    missing = runner.invoke(app, ["table", "--store", str(tmp_path / "absent.csv")])
+    # main() turns a UserError into exit code 2 (tests/test_cli.py); here it surfaces as the exception
+    assert isinstance(missing.exception, UserError) and "no per-query CSV" in str(missing.exception)
