@@ -109,7 +109,9 @@ def generate_context(env_name: str, cfg: DatasetConfig, ctx: int) -> dict:
     timings = {}
 
     t = time.perf_counter()
+    # the cutoff of start/goal and RRT, and that of the GPMP hinge (by default the same)
     clearance = robot.dataset_cutoff if cfg.clearance is None else cfg.clearance
+    hinge_clearance = clearance if cfg.gpmp_clearance is None else cfg.gpmp_clearance
     cutoff = ValidityChecker(env, "train", margin=clearance)
     q_start, q_goal = sample_start_goal(cutoff, robot, rng, cfg.start_goal_tries, robot.start_goal_threshold)
     timings["start_goal"] = time.perf_counter() - t
@@ -132,7 +134,7 @@ def generate_context(env_name: str, cfg: DatasetConfig, ctx: int) -> dict:
 
     t = time.perf_counter()
     gcfg = gpmp.GPMPConfig.for_robot(robot.name, n_support=cfg.n_support, max_iters=cfg.gpmp_max_iters,
-                                     obst_eps=clearance if cfg.gpmp_clearance is None else cfg.gpmp_clearance)
+                                     obst_eps=hinge_clearance)
     results = [gpmp.optimize(env, "train", q_start, q_goal, init, gcfg) for init in inits]
     pos = np.stack([r.positions for r in results])
     vel = np.stack([r.velocities for r in results])
