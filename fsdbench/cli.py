@@ -16,6 +16,9 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                   help="Benchmark for Function-Space Diffusion for Motion Planning (FSD-MP) and baselines.")
 
 WorkdirOpt = typer.Option(None, "--workdir", help="Artifacts home (default: $FSDBENCH_HOME or ./runs)")
+QuerySetOpt = typer.Option("reference", "--query-set",
+                           help="reference: the queries whose endpoints clear the reference's inference cutoff "
+                                "(0.05 beyond the radius) | dataset: every query of the stream")
 
 
 def _console():
@@ -436,8 +439,9 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
              shard: str = typer.Option(None, "--shard", help="i/n: the i-th of n disjoint parts of the queries"),
              checker: str = typer.Option("exact", "--checker", help="exact | mpd"),
              store: Path = typer.Option(None, "--store", help="results store (default <workdir>/store)"),
+             query_set: str = QuerySetOpt,
              workdir: Path = WorkdirOpt):
-    """Evaluate planners on the fixed query sets; finished rows are skipped on re-runs."""
+    """Evaluate planners on the first --queries queries of the query set; finished rows are skipped."""
     _set_workdir(workdir)
     from fsdbench.config import check_profile
     from fsdbench.data.dataset import parse_shard
@@ -452,9 +456,12 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
         raise UserError(f"unknown checker '{checker}'; valid: {', '.join(CHECKERS)}")
     if queries < 1 or samples < 1 or any(n < 3 for n in N):
         raise UserError("--queries and --samples must be >= 1 and every --N >= 3")
+    from fsdbench.evaluation.queries import check_query_set
+
+    check_query_set(query_set)
     spec = EvalSpec(parse_env_list(env), parse_methods(methods),
                     ["train", "extra"] if setting == "both" else [setting], list(N), queries, samples, seed,
-                    parse_shard(shard), profile, checker)
+                    parse_shard(shard), profile, checker, query_set=query_set)
     console = _console()
     st = _store(store)
     out = run(spec, st, console=console)
@@ -471,7 +478,8 @@ def table(which: str = typer.Option("all", "--which", help="benchmark | ablation
           out: Path = typer.Option(None, "--out"), store: Path = typer.Option(
               None, "--store", help="results store, or a per-query CSV such as results/per_query.csv"),
           queries: int = typer.Option(None, "--queries",
-                                      help="use only the first Q queries of each cell (same queries in every cell)"),
+                                      help="use only the first Q queries of the set (same queries in every cell)"),
+          query_set: str = QuerySetOpt,
           endpoint_clearance: float = typer.Option(
               None, "--endpoint-clearance",
               help="instead: each cell's valid rate split by whether both endpoints of a query lie more "
@@ -488,23 +496,24 @@ def table(which: str = typer.Option("all", "--which", help="benchmark | ablation
     if endpoint_clearance is not None and not 0.0 <= endpoint_clearance <= 0.5:
         raise UserError(f"--endpoint-clearance must lie in [0, 0.5], got {endpoint_clearance}")
     from fsdbench.evaluation.tables import (
+        QUERY_SET_NOTES,
         endpoint_clearance_split,
-        first_queries,
         mixed_checkpoints,
         render,
+        select_queries,
         to_markdown,
     )
 
-    rows = _store_rows(store)
+    rows = select_queries(_store_rows(store), query_set, queries)
     for line in mixed_checkpoints(rows):  # stderr, so the table on stdout stays clean
         typer.echo(f"warning: {line}; re-run `fsdbench eval` for that cell", err=True)
     if endpoint_clearance is not None:
         if not len(rows):
             raise UserError("the results store is empty; run `fsdbench eval` first")
-        split = endpoint_clearance_split(first_queries(rows, queries), endpoint_clearance)
+        split = endpoint_clearance_split(rows, endpoint_clearance)
         text = split.to_csv(index=False) if fmt == "csv" else to_markdown(split)
     else:
-        text = render(rows, which, fmt, vs_paper, queries=queries)
+        text = render(rows, which, fmt, vs_paper, note=QUERY_SET_NOTES[query_set])
     if out:
         from fsdbench.data.storage import atomic_write_bytes
 
@@ -537,7 +546,8 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
          env: str = typer.Option("dense2d", "--env"), method: str = typer.Option("fsdmp", "--method"),
          out: Path = typer.Option(Path("results/figures"), "--out", help="output folder"),
          store: Path = typer.Option(None, "--store"), samples: int = typer.Option(20, "--samples"),
-         n_queries: int = typer.Option(None, "--queries", help="ablation: only the first Q queries of each cell"),
+         n_queries: int = typer.Option(None, "--queries", help="ablation: only the first Q queries of the set"),
+         query_set: str = QuerySetOpt,
          workdir: Path = WorkdirOpt):
     """Figures: cross-resolution samples, per-environment samples, ablation valid-vs-N, learning curves."""
     _set_workdir(workdir)
@@ -567,9 +577,9 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
             out / f"samples_{method}_{env}.png", dpi=110)
         console.print(f"wrote {out / f'samples_{method}_{env}.png'}")
     if what in ("ablation", "all"):
-        from fsdbench.evaluation.tables import ABL_METHODS, METHOD_TITLES, first_queries, valid_rate_curve
+        from fsdbench.evaluation.tables import ABL_METHODS, METHOD_TITLES, select_queries, valid_rate_curve
 
-        rows = first_queries(_store_rows(store), n_queries)
+        rows = select_queries(_store_rows(store), query_set, n_queries)
         if len(rows):
             curves = {METHOD_TITLES[m]: valid_rate_curve(rows, env, m) for m in ABL_METHODS}
             plots.valid_vs_N_figure(curves, f"{env}: valid rate vs N (prior only)").savefig(

@@ -389,7 +389,7 @@ def test_plot_ablation_restricted_to_the_first_queries(tmp_path, monkeypatch):
                              success=1.0, samples=10, plan_seconds=0.1))
     out = tmp_path / "fig"
     monkeypatch.setattr(sys, "argv", ["fsdbench", "plot", "ablation", "--env", "dense2d", "--store",
-                                      str(tmp_path / "s"), "--queries", "2", "--out", str(out)])
+                                      str(tmp_path / "s"), "--queries", "2", "--out", str(out), "--query-set", "dataset"])
     with pytest.raises(SystemExit) as exc:
         main()
     assert exc.value.code == 0

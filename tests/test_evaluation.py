@@ -2,6 +2,7 @@
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from fsdbench.errors import UserError
 from fsdbench.evaluation import queries
@@ -23,6 +24,55 @@ def test_query_sets_fixed_and_valid(workdir):
     ch = ValidityChecker(env, "extra", margin=env.robot.dataset_cutoff)
     assert ch.configs_valid(s1).all() and ch.configs_valid(g1).all()
     assert (np.linalg.norm(s1 - g1, axis=1) > env.robot.start_goal_threshold).all()
+
+
+def _clearance_numpy(env, setting: str, points: np.ndarray) -> np.ndarray:
+    """Distance of 2D points beyond the robot radius to the nearest obstacle or workspace face,
+    written out again in numpy (an independent check of the checker's margin rule)."""
+    arr = env.obstacles(setting).arrays()
+    d = np.full(len(points), np.inf)
+    if len(arr["sphere_r"]):
+        d = np.minimum(d, (np.linalg.norm(points[:, None] - arr["sphere_c"][None], axis=-1) - arr["sphere_r"]).min(1))
+    if len(arr["box_h"]):
+        q = np.abs(points[:, None] - arr["box_c"][None]) - arr["box_h"][None]
+        box = np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0)
+        d = np.minimum(d, box.min(1))
+    lo, hi = env.workspace_arrays()
+    d = np.minimum(d, np.minimum(points - lo, hi - points).min(1))
+    return d - env.robot.sphere_radii[0]
+
+
+def test_reference_query_set_is_the_stream_filtered_at_the_inference_cutoff(workdir):
+    """The reference set keeps exactly the stream's queries whose endpoints clear 0.05 beyond the
+    radius in the setting, by stream index, in order; the dataset set is the stream itself."""
+    env = get_env("simple2d")
+    starts, goals = queries.load(env, "eval", 120)
+    for setting in ("train", "extra"):
+        index, s, g = queries.select(env, setting, 30, "reference")
+        clear = np.minimum(_clearance_numpy(env, setting, starts), _clearance_numpy(env, setting, goals))
+        expected = np.flatnonzero(clear > env.robot.inference_cutoff)[:30]
+        np.testing.assert_array_equal(index, expected)
+        np.testing.assert_array_equal(s, starts[index])
+        np.testing.assert_array_equal(g, goals[index])
+        assert 5 < index[-1] - 29  # some stream queries (near an obstacle) are left out
+    index, s, _ = queries.select(env, "train", 10, "dataset")
+    np.testing.assert_array_equal(index, np.arange(10))
+    np.testing.assert_array_equal(s, starts[:10])
+    # a set longer than the cached stream extends it, and the stream's prefix does not change
+    index, s, _ = queries.select(env, "extra", 100, "reference")
+    assert index[-1] >= 120 and np.array_equal(queries.load(env, "eval", 120)[0], starts)
+    with pytest.raises(UserError, match="unknown query set"):
+        queries.select(env, "train", 3, "near")
+
+
+def test_eval_runs_the_reference_set_by_stream_index(workdir, tmp_path):
+    store = ResultStore(tmp_path / "s")
+    run(_spec(queries=3, Ns=[64]), store, progress=False)
+    rows = store.rows()
+    env = get_env("simple2d")
+    for setting in ("train", "extra"):
+        index, _, _ = queries.select(env, setting, 3)
+        assert sorted(rows[rows.setting == setting]["query"]) == index.tolist()
 
 
 def _spec(**kw):
@@ -192,8 +242,10 @@ def test_table_reads_a_consolidated_csv_like_the_store(tmp_path):
         store.write(rec)
     store.consolidate(tmp_path / "per_query.csv")
     runner = CliRunner()
-    from_store = runner.invoke(app, ["table", "--which", "benchmark", "--store", str(store.root)])
-    from_csv = runner.invoke(app, ["table", "--which", "benchmark", "--store", str(tmp_path / "per_query.csv")])
+    from_store = runner.invoke(app, ["table", "--which", "benchmark", "--store", str(store.root),
+                                     "--query-set", "dataset"])
+    from_csv = runner.invoke(app, ["table", "--which", "benchmark", "--store", str(tmp_path / "per_query.csv"),
+                                     "--query-set", "dataset"])
     assert from_store.exit_code == from_csv.exit_code == 0
     assert "| Simple2D | FSD-MP | 90.0 | 90.0 | 90.0 | 80.0 |" in from_csv.output
     assert from_csv.output == from_store.output

@@ -25,6 +25,8 @@ class EvalSpec:
     checker: str = "exact"
     #: skip the (method, N) cells the paper's tables mark "--" (e.g. MPD-Retrain at N=64)
     paper_cells_only: bool = False
+    #: which queries of the stream: `reference` (the reference's inference cutoff) or `dataset` (all)
+    query_set: str = "reference"
 
 
 def parse_methods(spec: str) -> list[str]:
@@ -68,12 +70,17 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
     with Progress(*columns, console=console, disable=not progress) as bar:
         for env_name in spec.envs:
             env = get_env(env_name)
-            starts, goals = qmod.load(env, "eval", spec.queries)
-            mine = [q for q in range(spec.queries) if q % n_shard == i_shard - 1]
+            # the rows name a query by its stream index; each setting has its own filtered set
+            query_sets = {setting: qmod.select(env, setting, spec.queries, spec.query_set)
+                          for setting in spec.settings}
             for method in spec.methods:
                 cls = get_planner_class(method)
                 planner = cls(env, seed=spec.seed)
                 for setting in spec.settings:
+                    index, set_starts, set_goals = query_sets[setting]
+                    starts = dict(zip(index.tolist(), set_starts, strict=True))
+                    goals = dict(zip(index.tolist(), set_goals, strict=True))
+                    mine = [int(q) for k, q in enumerate(index) if k % n_shard == i_shard - 1]
                     checker = ValidityChecker(env, setting, checker=spec.checker)
                     for N in spec.Ns:
                         label = f"{env_name} {method} {setting} N={N}"

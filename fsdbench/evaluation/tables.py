@@ -140,9 +140,35 @@ def first_queries(rows: pd.DataFrame, queries: int | None) -> pd.DataFrame:
     return rows if queries is None or not len(rows) else rows[rows["query"] < queries]
 
 
+QUERY_SET_NOTES = {
+    "reference": "Queries: the reference set, those of the fixed stream whose start and goal lie 0.05 beyond "
+                 "the collision radius in the cell's setting (the reference's inference cutoff).",
+    "dataset": "Queries: every query of the fixed stream (start and goal at the dataset cutoff, 0.02 on the "
+               "point mass: stricter than the reference's test queries).",
+}
+
+
+def select_queries(rows: pd.DataFrame, query_set: str = "reference", queries: int | None = None) -> pd.DataFrame:
+    """The rows of the query set's queries (`evaluation.queries`), only the first `queries` of the set
+    in each (env, setting) if given: every cell of a setting is then built on the same queries."""
+    from fsdbench.evaluation import queries as query_sets
+
+    query_sets.check_query_set(query_set)
+    if query_set == "dataset" or not len(rows):
+        return first_queries(rows, queries)
+    from fsdbench.registry import get_env
+
+    keep = []
+    for (env_name, setting), g in rows.groupby(["env", "setting"]):
+        index = query_sets.set_indices(get_env(env_name), setting, int(g["query"].max()) + 1, query_set)
+        keep.append(g[g["query"].isin(index[:queries] if queries is not None else index)])
+    return pd.concat(keep).sort_index()
+
+
 def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bool = False,
-           queries: int | None = None) -> str:
-    """The tables as text, from the first `queries` queries of every cell (see `first_queries`)."""
+           queries: int | None = None, note: str = "") -> str:
+    """The tables as text, from the first `queries` queries of every cell (see `first_queries`);
+    `note` is a line under the Markdown titles (e.g. which query set)."""
     agg = aggregate(first_queries(rows, queries))
     parts = []
     for w in (["benchmark", "ablation"] if which == "all" else [which]):
@@ -155,8 +181,9 @@ def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bo
         if fmt == "latex":
             parts.append(to_latex(df, title))
         else:
-            note = " Cells: ours (paper, difference)." if vs_paper else ""
-            parts.append(f"### {title}\n\n'--': not applicable; 'n/r': not run yet.{note}\n\n" + to_markdown(df))
+            cells = " Cells: ours (paper, difference)." if vs_paper else ""
+            header = f"'--': not applicable; 'n/r': not run yet.{cells}" + (f"\n\n{note}" if note else "")
+            parts.append(f"### {title}\n\n{header}\n\n" + to_markdown(df))
     return "\n".join(parts)
 
 

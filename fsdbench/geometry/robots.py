@@ -28,6 +28,9 @@ class Robot:
     # Start-goal distance threshold and cutoff margins used by data generation (mpd-reference §2.1).
     start_goal_threshold: float
     dataset_cutoff: float
+    # Cutoff of the reference's inference queries: start and goal lie this far beyond the collision
+    # radius (mpd-reference §5.1, environments.md §9.2: 0.05 for every environment).
+    inference_cutoff: float = 0.05
     q_lower: np.ndarray
     q_upper: np.ndarray
     sphere_radii: np.ndarray
