@@ -318,7 +318,7 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
 def plan(method: str = typer.Option(..., "--method"), env: str = typer.Option(..., "--env"),
          setting: str = typer.Option("train", "--setting"),
          start: str = typer.Option(None, "--start"), goal: str = typer.Option(None, "--goal"),
-         query: int = typer.Option(None, "--query", help="K-th query of the fixed evaluation set"),
+         query: int = typer.Option(None, "--query", help="query K of the fixed evaluation stream (the store's query column)"),
          N: int = typer.Option(64, "--N"), samples: int = typer.Option(100, "--samples"),
          guide: bool = typer.Option(None, "--guide/--no-guide", help="default: guided in 'extra', prior in 'train'"),
          seed: int = typer.Option(0, "--seed"),

@@ -40,7 +40,7 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
     from fsdbench.evaluation.runner import EvalSpec
     from fsdbench.evaluation.runner import run as run_eval
     from fsdbench.evaluation.store import ResultStore
-    from fsdbench.evaluation.tables import render
+    from fsdbench.evaluation.tables import QUERY_SET_NOTES, render, select_queries
     from fsdbench.registry import get_env, get_planner_class, planner_names
     from fsdbench.runtime import git_commit, workdir
 
@@ -88,12 +88,13 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
                   f"fsdbench eval --env {env_name} --methods ablation --setting train --N "
                   f"{' '.join(map(str, prof.ablation_Ns))} --queries {prof.queries} --samples {prof.samples} "
                   f"--store {out / 'store'}")
-    rows = store.rows()
     store.consolidate(out / "per_query.csv")
+    # a store kept from before the reference query set may hold other queries' rows too
+    rows, note = select_queries(store.rows(), "reference"), QUERY_SET_NOTES["reference"]
     for which in ("benchmark", "ablation"):
         for fmt, ext in (("md", "md"), ("csv", "csv"), ("latex", "tex")):
-            (out / f"table_{which}.{ext}").write_text(render(rows, which, fmt, vs_paper=(fmt == "md")))
-    console.print(render(rows, "benchmark", "md"))
+            (out / f"table_{which}.{ext}").write_text(render(rows, which, fmt, vs_paper=(fmt == "md"), note=note))
+    console.print(render(rows, "benchmark", "md", note=note))
     _write_readme(out, profile, envs, stages, git_commit(), prof, workdir())
 
 

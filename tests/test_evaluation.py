@@ -65,6 +65,20 @@ def test_reference_query_set_is_the_stream_filtered_at_the_inference_cutoff(work
         queries.select(env, "train", 3, "near")
 
 
+def test_tables_keep_the_rows_of_the_query_set(workdir):
+    from fsdbench.evaluation.tables import select_queries
+
+    rows = pd.DataFrame({"env": "simple2d", "method": "fsdmp", "setting": ["train"] * 40 + ["extra"] * 40,
+                         "N": 64, "query": list(range(40)) * 2, "valid": 1.0})
+    kept = select_queries(rows, "reference")
+    for setting in ("train", "extra"):
+        expected = queries.set_indices(get_env("simple2d"), setting, 40)
+        assert kept[kept.setting == setting]["query"].tolist() == expected.tolist()
+    first = select_queries(rows, "reference", queries=5)
+    assert (first.groupby("setting").size() == 5).all()
+    assert len(select_queries(rows, "dataset", queries=5)) == 10
+
+
 def test_eval_runs_the_reference_set_by_stream_index(workdir, tmp_path):
     store = ResultStore(tmp_path / "s")
     run(_spec(queries=3, Ns=[64]), store, progress=False)
