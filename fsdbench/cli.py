@@ -472,7 +472,9 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
 
 
 @app.command()
-def table(which: str = typer.Option("all", "--which", help="benchmark | ablation | all"),
+def table(which: str = typer.Option("all", "--which",
+                                    help="benchmark | ablation | all | compare (one line per Table I cell, "
+                                         "next to the paper's, Markdown)"),
           fmt: str = typer.Option("md", "--format", help="md | csv | latex"),
           vs_paper: bool = typer.Option(False, "--vs-paper", help="paper figure and difference next to ours"),
           out: Path = typer.Option(None, "--out"), store: Path = typer.Option(
@@ -487,8 +489,8 @@ def table(which: str = typer.Option("all", "--which", help="benchmark | ablation
           workdir: Path = WorkdirOpt):
     """Table I (benchmark) and Table II (ablation) from the results store."""
     _set_workdir(workdir)
-    if which not in ("benchmark", "ablation", "all"):
-        raise UserError(f"unknown table '{which}'; valid: benchmark, ablation, all")
+    if which not in ("benchmark", "ablation", "all", "compare"):
+        raise UserError(f"unknown table '{which}'; valid: benchmark, ablation, all, compare")
     if fmt not in ("md", "csv", "latex"):
         raise UserError(f"unknown format '{fmt}'; valid: md, csv, latex")
     if queries is not None and queries < 1:

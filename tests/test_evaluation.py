@@ -144,6 +144,17 @@ def _hand_rows():
     return pd.DataFrame(recs)
 
 
+def test_compare_table_puts_each_cell_next_to_the_paper():
+    from fsdbench.evaluation.tables import compare_table
+
+    df = compare_table(aggregate(_hand_rows()))
+    assert len(df) == 3 and df["queries × samples"].eq("10 × 10").all()
+    line = df[(df.method == "FSD-MP") & (df.N == 64)].iloc[0]
+    # paper-table1.csv: simple2d FSD-MP train N=64 is 100 / 99.9
+    assert line["success (ours / paper)"] == "90 / 100" and line["Δ valid"] == f"{90.0 - 99.9:+.1f}"
+    assert line["valid, ours [95 % CI] / paper"].startswith("90.0 [") and line["setting"] == "train (prior)"
+
+
 def test_tables_from_hand_made_store():
     rows = _hand_rows()
     agg = aggregate(rows)

@@ -104,6 +104,27 @@ def ablation_table(agg: pd.DataFrame, vs_paper: bool = False) -> pd.DataFrame:
     return pd.DataFrame(recs)
 
 
+def compare_table(agg: pd.DataFrame) -> pd.DataFrame:
+    """Every Table I cell we ran, one line each, next to the paper's: queries, success, valid with
+    its 95 % interval, and the difference in valid rate (results/RESULTS.md)."""
+    paper = paper_tables()[0]
+    recs = []
+    order = {e: i for i, e in enumerate(ENVS)}
+    cells = agg[agg.method.isin(BENCH_METHODS)].assign(_env=lambda d: d.env.map(order))
+    for r in cells.sort_values(["_env", "method", "setting", "N"]).itertuples():
+        p = paper[(paper.env == r.env) & (paper.method == r.method) & (paper.setting == r.setting) & (paper.N == r.N)]
+        p_succ, p_valid = (p.iloc[0]["success"], p.iloc[0]["valid"]) if len(p) else (math.nan, math.nan)
+        paper_fmt = lambda v: "--" if math.isnan(v) else f"{v:g}"  # noqa: E731 (as the paper prints it)
+        recs.append({"env": ENV_TITLES[r.env], "method": METHOD_TITLES[r.method],
+                     "setting": "extra (guided)" if r.setting == "extra" else "train (prior)", "N": int(r.N),
+                     "queries × samples": f"{r.queries} × {round(r.samples / r.queries)}",
+                     "success (ours / paper)": f"{r.success:.0f} / {paper_fmt(p_succ)}",
+                     "valid, ours [95 % CI] / paper": f"{r.valid:.1f} [{r.valid_lo:.1f}, {r.valid_hi:.1f}] / "
+                                                      f"{paper_fmt(p_valid)}",
+                     "Δ valid": "--" if math.isnan(p_valid) else f"{r.valid - p_valid:+.1f}"})
+    return pd.DataFrame(recs)
+
+
 def long_csv(agg: pd.DataFrame, which: str) -> pd.DataFrame:
     """The machine-readable form: env,method,setting,N,success,valid,queries,samples (+ intervals)."""
     if not len(agg):
@@ -170,6 +191,8 @@ def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bo
     """The tables as text, from the first `queries` queries of every cell (see `first_queries`);
     `note` is a line under the Markdown titles (e.g. which query set)."""
     agg = aggregate(first_queries(rows, queries))
+    if which == "compare":
+        return to_markdown(compare_table(agg))
     parts = []
     for w in (["benchmark", "ablation"] if which == "all" else [which]):
         if fmt == "csv":
