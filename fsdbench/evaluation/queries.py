@@ -78,15 +78,20 @@ def check_query_set(query_set: str) -> None:
         raise UserError(f"unknown query set '{query_set}'; valid: {', '.join(QUERY_SETS)}")
 
 
-def in_set(env, setting: str, starts: np.ndarray, goals: np.ndarray, query_set: str = "reference") -> np.ndarray:
-    """Which of these stream queries belong to the query set in `setting` (bool mask)."""
+def endpoints_clear(env, setting: str, starts: np.ndarray, goals: np.ndarray, margin: float) -> np.ndarray:
+    """Whether start and goal both lie more than `margin` beyond the collision radius (bool mask)."""
     from fsdbench.geometry.validity import ValidityChecker
 
+    checker = ValidityChecker(env, setting, margin=margin)
+    return checker.configs_valid(np.asarray(starts)) & checker.configs_valid(np.asarray(goals))
+
+
+def in_set(env, setting: str, starts: np.ndarray, goals: np.ndarray, query_set: str = "reference") -> np.ndarray:
+    """Which of these stream queries belong to the query set in `setting` (bool mask)."""
     check_query_set(query_set)
     if query_set == "dataset" or not len(starts):
         return np.ones(len(starts), dtype=bool)
-    checker = ValidityChecker(env, setting, margin=env.robot.inference_cutoff)
-    return checker.configs_valid(np.asarray(starts)) & checker.configs_valid(np.asarray(goals))
+    return endpoints_clear(env, setting, starts, goals, env.robot.inference_cutoff)
 
 
 def select(env, setting: str, count: int, query_set: str = "reference",

@@ -104,6 +104,10 @@ def ablation_table(agg: pd.DataFrame, vs_paper: bool = False) -> pd.DataFrame:
     return pd.DataFrame(recs)
 
 
+def _paper_fmt(v: float) -> str:
+    return "--" if math.isnan(v) else f"{v:g}"  # as the paper prints it
+
+
 def compare_table(agg: pd.DataFrame) -> pd.DataFrame:
     """Every Table I cell we ran, one line each, next to the paper's: queries, success, valid with
     its 95 % interval, and the difference in valid rate (results/RESULTS.md)."""
@@ -114,13 +118,12 @@ def compare_table(agg: pd.DataFrame) -> pd.DataFrame:
     for r in cells.sort_values(["_env", "method", "setting", "N"]).itertuples():
         p = paper[(paper.env == r.env) & (paper.method == r.method) & (paper.setting == r.setting) & (paper.N == r.N)]
         p_succ, p_valid = (p.iloc[0]["success"], p.iloc[0]["valid"]) if len(p) else (math.nan, math.nan)
-        paper_fmt = lambda v: "--" if math.isnan(v) else f"{v:g}"  # noqa: E731 (as the paper prints it)
         recs.append({"env": ENV_TITLES[r.env], "method": METHOD_TITLES[r.method],
                      "setting": "extra (guided)" if r.setting == "extra" else "train (prior)", "N": int(r.N),
                      "queries × samples": f"{r.queries} × {round(r.samples / r.queries)}",
-                     "success (ours / paper)": f"{r.success:.0f} / {paper_fmt(p_succ)}",
+                     "success (ours / paper)": f"{r.success:.0f} / {_paper_fmt(p_succ)}",
                      "valid, ours [95 % CI] / paper": f"{r.valid:.1f} [{r.valid_lo:.1f}, {r.valid_hi:.1f}] / "
-                                                      f"{paper_fmt(p_valid)}",
+                                                      f"{_paper_fmt(p_valid)}",
                      "Δ valid": "--" if math.isnan(p_valid) else f"{r.valid - p_valid:+.1f}"})
     return pd.DataFrame(recs)
 
@@ -165,7 +168,7 @@ QUERY_SET_NOTES = {
     "reference": "Queries: the reference set, those of the fixed stream whose start and goal lie 0.05 beyond "
                  "the collision radius in the cell's setting (the reference's inference cutoff).",
     "dataset": "Queries: every query of the fixed stream (start and goal at the dataset cutoff, 0.02 on the "
-               "point mass: stricter than the reference's test queries).",
+               "point mass, so half of them start or end closer to an obstacle than the reference ever asks).",
 }
 
 
@@ -216,15 +219,13 @@ def endpoint_clearance_split(rows: pd.DataFrame, clearance: float) -> pd.DataFra
     sits on queries that begin or end close to an obstacle (a dataset built with a wider cutoff
     never starts there)."""
     from fsdbench.evaluation import queries as query_sets
-    from fsdbench.geometry.validity import ValidityChecker
     from fsdbench.registry import get_env
 
     out = []
     for (env_name, setting), g in rows.groupby(["env", "setting"]):
         env = get_env(env_name)
         starts, goals = query_sets.load(env, "eval", int(g["query"].max()) + 1)
-        checker = ValidityChecker(env, setting, margin=clearance)
-        far = checker.configs_valid(starts) & checker.configs_valid(goals)
+        far = query_sets.endpoints_clear(env, setting, starts, goals, clearance)
         for (method, N), cell in g.groupby(["method", "N"]):
             is_far = far[cell["query"].to_numpy(dtype=int)]
             rec = {"env": env_name, "method": method, "setting": setting, "N": int(N)}
