@@ -277,3 +277,16 @@ def test_table_reads_a_consolidated_csv_like_the_store(tmp_path):
     missing = runner.invoke(app, ["table", "--store", str(tmp_path / "absent.csv")])
     # main() turns a UserError into exit code 2 (tests/test_cli.py); here it surfaces as the exception
     assert isinstance(missing.exception, UserError) and "no per-query CSV" in str(missing.exception)
+
+
+def test_learning_curve_figure_draws_each_logged_resolution():
+    """FSD-MP logs N=64 and N=1024; MPD, tied to its grid, logs N=64 only: one line per logged N."""
+    from fsdbench.evaluation.plots import learning_curve_figure
+
+    two = [{"step": s, "train_seconds": 60.0 * s, "val_loss": 0.1 / s, "val_valid_N64": 0.1 * s,
+            "val_valid_N1024": 0.1 * s} for s in (1, 2, 3)]
+    one = [{"step": s, "train_seconds": 60.0 * s, "val_loss": 0.2 / s, "val_valid_N64": 0.05 * s} for s in (1, 2)]
+    fig = learning_curve_figure({"fsdmp": two, "mpd": one})
+    labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
+    assert labels == ["fsdmp N=64", "fsdmp N=1024", "mpd N=64"]
+    np.testing.assert_allclose(fig.axes[0].get_lines()[2].get_ydata(), [5.0, 10.0])

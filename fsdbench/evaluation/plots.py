@@ -154,11 +154,12 @@ def learning_curve_figure(logs: dict[str, list[dict]]):
     plt = _mpl()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5))
     for name, recs in logs.items():
-        pts = [r for r in recs if "val_valid_N64" in r]
-        if pts:
-            t = [r["train_seconds"] / 60 for r in pts]
-            a1.plot(t, [100 * r["val_valid_N64"] for r in pts], "o-", label=f"{name} N=64")
-            a1.plot(t, [100 * r["val_valid_N1024"] for r in pts], "s--", label=f"{name} N=1024")
+        # a model tied to its training grid (mpd, mpd-retrain) logs its own N only
+        keys = sorted({k for r in recs for k in r if k.startswith("val_valid_N")}, key=lambda k: int(k[11:]))
+        for key, style in zip(keys, ("o-", "s--", "^:", "v-."), strict=False):
+            pts = [r for r in recs if key in r]
+            a1.plot([r["train_seconds"] / 60 for r in pts], [100 * r[key] for r in pts], style,
+                    label=f"{name} N={key[11:]}")
         vl = [r for r in recs if r.get("val_loss") is not None]
         if vl:
             a2.plot([r["train_seconds"] / 60 for r in vl], [r["val_loss"] for r in vl], label=name)
