@@ -156,9 +156,10 @@ def learning_curve_figure(logs: dict[str, list[dict]]):
     for name, recs in logs.items():
         # a model tied to its training grid (mpd, mpd-retrain) logs its own N only
         keys = sorted({k for r in recs for k in r if k.startswith("val_valid_N")}, key=lambda k: int(k[11:]))
-        for key, style in zip(keys, ("o-", "s--", "^:", "v-."), strict=False):
+        styles = ("o-", "s--", "^:", "v-.")
+        for i, key in enumerate(keys):  # styles repeat rather than drop a fifth resolution
             pts = [r for r in recs if key in r]
-            a1.plot([r["train_seconds"] / 60 for r in pts], [100 * r[key] for r in pts], style,
+            a1.plot([r["train_seconds"] / 60 for r in pts], [100 * r[key] for r in pts], styles[i % len(styles)],
                     label=f"{name} N={key[11:]}")
         vl = [r for r in recs if r.get("val_loss") is not None]
         if vl:
