@@ -588,12 +588,21 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
                 out / f"ablation_{env}.png", dpi=110)
             console.print(f"wrote {out / f'ablation_{env}.png'}")
     if what in ("curves", "all"):
-        log = model_dir(method, env) / "log.jsonl"
-        if log.exists():
-            recs = [_json.loads(x) for x in log.read_text().splitlines() if x.strip()]
-            plots.learning_curve_figure({f"{method} {env}": recs}).savefig(out / f"learning_curve_{method}_{env}.png",
-                                                                          dpi=110)
-            console.print(f"wrote {out / f'learning_curve_{method}_{env}.png'}")
+        # several methods (`--method fsdmp,mpd-spline`) share one figure: quality against training time
+        methods = [m for m in method.split(",") if m]
+        logs = {}
+        for m in methods:
+            get_planner_class(m)  # an unknown name is a clear error, not a silently missing line
+            log = model_dir(m, env) / "log.jsonl"
+            if log.exists():
+                logs[f"{m} {env}"] = [_json.loads(x) for x in log.read_text().splitlines() if x.strip()]
+            elif len(methods) > 1:
+                raise UserError(f"no training log for {m} on {env} ({log}); run `fsdbench train {m} --env {env} "
+                                "--eval-every K` first")
+        if logs:
+            name = f"learning_curve_{'_vs_'.join(methods)}_{env}.png"
+            plots.learning_curve_figure(logs).savefig(out / name, dpi=110)
+            console.print(f"wrote {out / name}")
 
 
 @app.command()

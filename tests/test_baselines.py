@@ -204,3 +204,15 @@ def test_bench_training_step_runs_for_each_learned_planner(method):
 
     r = training_step(method, "simple2d", batch=4, repeats=1)
     assert r["params"] > 0 and r["step_ms"] > 0 and r["gflops"] > 0
+
+
+def test_bench_names_the_cpu_and_its_widest_vector_unit():
+    """perf.md names the CPU and its SIMD level: the same model name can hide different cores."""
+    from fsdbench.evaluation.bench import gemm_peak_gflops, parse_cpuinfo
+
+    text = ("processor\t: 0\nmodel name\t: AMD EPYC 9R14\nflags\t\t: fpu sse2 avx avx2 fma\n\n"
+            "processor\t: 1\nmodel name\t: other\nflags\t\t: fpu sse2 avx avx2 avx512f\n")
+    assert parse_cpuinfo(text) == {"model": "AMD EPYC 9R14", "simd": "AVX2"}
+    assert parse_cpuinfo(text.replace("fma\n", "fma avx512f avx512bw\n", 1))["simd"] == "AVX-512"
+    assert parse_cpuinfo("")["simd"] == "unknown"
+    assert gemm_peak_gflops(n=64, repeats=1) > 0

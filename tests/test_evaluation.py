@@ -290,3 +290,27 @@ def test_learning_curve_figure_draws_each_logged_resolution():
     labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
     assert labels == ["fsdmp N=64", "fsdmp N=1024", "mpd N=64"]
     np.testing.assert_allclose(fig.axes[0].get_lines()[2].get_ydata(), [5.0, 10.0])
+
+
+def test_plot_curves_overlays_several_methods_against_training_time(tmp_path, monkeypatch):
+    """`fsdbench plot curves --method a,b` puts both methods' logs in one figure; a missing log is named."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from fsdbench.cli import app
+
+    monkeypatch.setenv("FSDBENCH_HOME", str(tmp_path))
+    for method in ("fsdmp", "mpd-spline"):
+        d = tmp_path / "models" / method / "simple2d"
+        d.mkdir(parents=True)
+        d.joinpath("log.jsonl").write_text("\n".join(json.dumps(
+            {"step": s, "train_seconds": 60.0 * s, "val_loss": 0.1 / s, "val_valid_N64": 0.1 * s,
+             "val_valid_N1024": 0.1 * s}) for s in (1, 2)) + "\n")
+    runner = CliRunner()
+    out = tmp_path / "fig"
+    ok = runner.invoke(app, ["plot", "curves", "--env", "simple2d", "--method", "fsdmp,mpd-spline", "--out", str(out)])
+    assert ok.exit_code == 0, ok.output
+    assert (out / "learning_curve_fsdmp_vs_mpd-spline_simple2d.png").stat().st_size > 0
+    missing = runner.invoke(app, ["plot", "curves", "--env", "simple2d", "--method", "fsdmp,mpd", "--out", str(out)])
+    assert isinstance(missing.exception, UserError) and "no training log for mpd" in str(missing.exception)

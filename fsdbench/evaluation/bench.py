@@ -24,6 +24,39 @@ def _median_time(fn, repeats: int, warmup: int = 1) -> float:
     return statistics.median(ts)
 
 
+def parse_cpuinfo(text: str) -> dict:
+    """CPU model and the widest fp32 vector unit from /proc/cpuinfo text (the first processor's)."""
+    model, flags = "", set()
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        key = key.strip()
+        if key == "model name" and not model:
+            model = value.strip()
+        elif key == "flags" and not flags:
+            flags = set(value.split())
+    simd = next((name for flag, name in (("amx_tile", "AMX"), ("avx512f", "AVX-512"), ("avx2", "AVX2"),
+                                         ("avx", "AVX"), ("sse2", "SSE2")) if flag in flags), "unknown")
+    return {"model": model or platform.processor() or platform.machine(), "simd": simd}
+
+
+def cpu_description() -> dict:
+    """`parse_cpuinfo` of this machine (model and SIMD are "unknown" off Linux)."""
+    try:
+        return parse_cpuinfo(Path("/proc/cpuinfo").read_text())
+    except OSError:
+        return parse_cpuinfo("")
+
+
+def gemm_peak_gflops(n: int = 2048, repeats: int = 5) -> float:
+    """Achieved fp32 GFLOP/s of one large square matrix product at the current thread count: the
+    machine's practical peak, against which a training step's GFLOP/s is judged. The same hardware
+    name can hide different cores (a cloud VM's "AMD EPYC" with or without AVX-512), so it is measured."""
+    import torch
+
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    return 2 * n ** 3 / _median_time(lambda: a @ b, repeats, warmup=2) / 1e9
+
+
 def checker_throughput(env_name: str, repeats: int = 5) -> float:
     """Configurations per second of the batched validity checker (random configurations)."""
     import torch
@@ -125,17 +158,22 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
 
     torch = torch_setup()
     say = console.print if console else print
+    cpu, peak = cpu_description(), gemm_peak_gflops()
+    say(f"fp32 GEMM peak: {peak:.1f} GFLOP/s")
     lines = ["# Performance", "",
-             f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+             f"Machine: {cpu['model']} ({cpu['simd']}), {os.cpu_count()} cores, "
              f"torch {torch.__version__}, {torch.get_num_threads()} threads; commit `{git_commit()}`; "
              f"{time.strftime('%Y-%m-%d %H:%M')}. Every figure is the median of repeated runs.", "",
+             f"fp32 GEMM peak of this machine: {peak:.1f} GFLOP/s (a 2048 × 2048 matrix product at "
+             f"{torch.get_num_threads()} threads); figures from another day or machine compare only "
+             "through it.", "",
              "Regenerate: `fsdbench bench`", "", "## Validity checker", "", "| env | configurations/s |", "|---|---|"]
     for env in ("simple2d", "dense2d", "spheres3d", "warehouse"):
         r = checker_throughput(env)
         say(f"checker {env}: {r:,.0f} configs/s")
         lines.append(f"| {env} | {r:,.0f} |")
     lines += ["", "## Training step (batch 128, at the method's training N)", "",
-              "| method | env | N | params | step (ms) | GFLOP/s |", "|---|---|---|---|---|---|"]
+              "| method | env | N | params | step (ms) | GFLOP/s | % of GEMM peak |", "|---|---|---|---|---|---|---|"]
     from fsdbench.registry import get_planner_class
 
     for m in methods:
@@ -147,7 +185,8 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
         for env in (envs_2d, "spheres3d"):
             r = training_step(m, env, N=N, repeats=20 if N <= 64 else 3)
             say(f"train step {m} {env} N={N}: {r['step_ms']:.1f} ms, {r['gflops']:.1f} GFLOP/s")
-            lines.append(f"| {m} | {env} | {N} | {r['params']:,} | {r['step_ms']:.1f} | {r['gflops']:.1f} |")
+            lines.append(f"| {m} | {env} | {N} | {r['params']:,} | {r['step_ms']:.1f} | {r['gflops']:.1f} "
+                         f"| {100 * r['gflops'] / peak:.0f} |")
     Ns = (32, 64, 128, 256, 512, 1024, 2048)
     lines += ["", f"## Planning time, 100 samples, {envs_2d} (seconds)", "",
               "| method | setting | " + " | ".join(f"N={n}" for n in Ns) + " |", "|---|---|" + "---|" * len(Ns)]

@@ -169,7 +169,7 @@ def learning_curve_figure(logs: dict[str, list[dict]]):
     a1.set_ylim(0, 100)
     a1.legend(fontsize=7)
     a2.set_xlabel("training time (min)")
-    a2.set_ylabel("validation loss")
+    a2.set_ylabel("validation loss (each method's own target)")
     a2.set_yscale("log")
     a2.legend(fontsize=7)
     fig.tight_layout()
