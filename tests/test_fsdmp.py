@@ -376,3 +376,24 @@ def test_unet_ablation_has_a_comparable_parameter_count():
         m = FunctionSpaceDiffusion(2, asdict(FSDConfig(backbone=backbone)), [-1, -1], [1, 1])
         n[backbone] = sum(p.numel() for p in m.parameters())
     assert 0.8 < n["unet"] / n["operator"] < 1.2, n
+
+
+def test_noise_scale_is_a_temperature_from_unbiased_to_deterministic():
+    """noise_scale 1 is the default sampler; 0 removes the fresh noise, so the chain is deterministic
+    given its start and, from pure noise at t = 1 (where x̂₀ all but ignores its input, ᾱ being
+    clamped just above 0), the samples are alike to within 1 % of the default sampler's spread."""
+    model = _model()
+    q_s, q_g = torch.tensor([[-0.5, -0.5]] * 4), torch.tensor([[0.5, 0.5]] * 4)
+
+    def sample(**kw):
+        return ddim_sample(model, q_s, q_g, 64, steps=6, eta=1.0, generator=torch.Generator().manual_seed(3), **kw)
+
+    assert torch.equal(sample(), sample(noise_scale=1.0))
+    cold = sample(noise_scale=0.0)
+    spread = lambda x: float((x - x.mean(0)).abs().max())  # noqa: E731
+    assert spread(cold) < 1e-2 * spread(sample())
+    # the option leaves the settings id of the default sampler (and so the stored rows) untouched
+    planner = get_planner_class("fsdmp")
+    env = get_env("simple2d")
+    assert "noise_scale" not in planner(env).settings(False)
+    assert planner(env, noise_scale=0.5).settings_id(False) != planner(env).settings_id(False)

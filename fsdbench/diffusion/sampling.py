@@ -28,7 +28,7 @@ def _guide(model, b0, q_s, q_g, N: int, cost: TrajectoryCost, cfg: GuideConfig, 
 def ddim_sample(model, q_s: torch.Tensor, q_g: torch.Tensor, N: int, steps: int = 25, eta: float = 0.0,
                 cost: TrajectoryCost | None = None, guide: GuideConfig | None = None,
                 generator: torch.Generator | None = None, rho: float = 1.0,
-                start: tuple[torch.Tensor, int] | None = None) -> torch.Tensor:
+                start: tuple[torch.Tensor, int] | None = None, noise_scale: float = 1.0) -> torch.Tensor:
     """Samples [B, N, dof] for conditions q_s, q_g [B, dof]; endpoints exact.
 
     Step t → s (per mode k): b_s = √α_k(s) b̂₀ + √(1−α_k(s)) (√(1−η²) ξ̂ + η z), z ~ N(0, F⁻¹C).
@@ -41,6 +41,8 @@ def ddim_sample(model, q_s: torch.Tensor, q_g: torch.Tensor, N: int, steps: int 
     `start` = (clean normalised coefficients b₀ [B, K, C], step i) begins the chain at step i from
     b₀ noised to t_i instead of from pure noise (SDEdit; `fsdbench diagnose` uses it to find where
     along the chain samples lose validity).
+    `noise_scale` multiplies z (a sampling temperature; 1 samples the learned distribution, 0 makes the
+    chain deterministic, every sample the same path).
     """
     B, C = q_s.shape
     K = model.cfg.modes
@@ -61,7 +63,7 @@ def ddim_sample(model, q_s: torch.Tensor, q_g: torch.Tensor, N: int, steps: int 
         if i == steps - 1:
             break
         a_s = model.prior.alpha_k(cosine_alpha_bar(s))[..., None]
-        noise = eta * model.prior.sample_xi_coeffs(b.shape, generator=generator) if eta > 0 else 0.0
+        noise = (eta * noise_scale) * model.prior.sample_xi_coeffs(b.shape, generator=generator) if eta > 0 else 0.0
         b = a_s.sqrt() * b0 + (1 - a_s).sqrt() * ((1 - eta ** 2) ** 0.5 * xi + noise)
     if cost is not None and guide is not None and guide.extra_steps:
         b0 = _guide(model, b0, q_s, q_g, N, cost, guide, guide.extra_steps)

@@ -42,6 +42,14 @@ class FSDMPPlanner(LearnedPlanner):
     # 61.0 %; dense2d 23.8 / 25.8 / 27.8 %; warehouse (10 x 20) 69.0 / 70.0 / 70.5 %; spheres3d
     # 7.5 / 5.0 %. No consistent gain beyond the ±5-point noise of these sets: the default stays 1.
     rho = 1.0
+    # scale of the fresh noise of each η-step (a sampling temperature; the reference MPD samples with
+    # 0.5). It buys validity by narrowing the distribution: simple2d, Table I model, val queries
+    # 20 x 50, N=64, scale 1 / 0.7 / 0.5 / 0.3 / 0.2 / 0.1 / 0 gave 66.4 / 72.4 / 76.2 / 79.2 / 81.7 /
+    # 83.6 / 85.0 % valid, but success 95 / 90 / 85 % and diversity 0.111 / 0.047 / 0 at 1 / 0.5 / 0
+    # (at 0 every sample is the same path), where the dataset's 20 paths per context have diversity
+    # 0.187: the samples are already narrower than the data, so a lower scale is a trade, not a
+    # correction. The default keeps the unbiased sampler.
+    noise_scale = 1.0
     #: training augmentation (fsdbench.data.augment) per robot: (time reversal, segments per path).
     #: x(1 − τ) is a valid path from q_g to q_s; a segment is a valid path between its own ends.
     #: Chosen per environment on its validation queries (20 x 20, N=64):
@@ -94,10 +102,12 @@ class FSDMPPlanner(LearnedPlanner):
 
     def settings(self, guide: bool) -> dict:
         out = {**super().settings(guide), "steps": int(self.options.get("steps", self.ddim_steps)),
-               "eta": float(self.options.get("eta", self.eta)), "rho": float(self.options.get("rho", self.rho))}
+               "eta": float(self.options.get("eta", self.eta)), "rho": float(self.options.get("rho", self.rho)),
+               "noise_scale": float(self.options.get("noise_scale", self.noise_scale))}
         if guide:
             out["guide"] = self.without_later_defaults(asdict(self.guide_config()), GuideConfig.LATER_FIELDS)
-        return self.without_later_defaults(out, {"rho": 1.0})  # rho = 1: the grid before the option
+        # the values that reproduce the sampler from before each option existed
+        return self.without_later_defaults(out, {"rho": 1.0, "noise_scale": 1.0})
 
     def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
         from fsdbench.diffusion.guidance import TrajectoryCost
@@ -110,7 +120,8 @@ class FSDMPPlanner(LearnedPlanner):
         cost = TrajectoryCost.from_config(self.env, problem.setting, gcfg) if guide else None
         out = ddim_sample(model, q_s, q_g, N, steps=int(self.options.get("steps", self.ddim_steps)),
                           eta=float(self.options.get("eta", self.eta)), cost=cost, guide=gcfg, generator=gen,
-                          rho=float(self.options.get("rho", self.rho)))
+                          rho=float(self.options.get("rho", self.rho)),
+                          noise_scale=float(self.options.get("noise_scale", self.noise_scale)))
         out = out.double().numpy()
         out[:, 0], out[:, -1] = problem.q_start, problem.q_goal  # float32 -> float64 round-off only
         return out
