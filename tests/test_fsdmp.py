@@ -300,10 +300,10 @@ def test_bad_model_settings():
 
 
 def test_model_rebuilds_from_init_args():
-    """A checkpoint holds init_args + state_dict; the fixed Fourier-feature matrix is rebuilt from
+    """A checkpoint holds init_args + state_dict; the fixed Fourier-feature matrices (input and conditioning) are rebuilt from
     the config, so the rebuilt model predicts exactly what the original did."""
     torch.manual_seed(0)
-    m = _model(fourier_features=8)
+    m = _model(fourier_features=8, cond_fourier=4)
     again = FunctionSpaceDiffusion(**m.init_args).eval()
     again.load_state_dict(m.state_dict())
     b, q = torch.randn(3, 8, 2), torch.rand(3, 2) * 2 - 1

@@ -70,6 +70,12 @@ class FSDConfig:
     # not have to learn; only for robots whose configuration is a workspace point (the point mass).
     # The obstacles travel in the model's init arguments. Off = the paper's inputs.
     clearance_scales: tuple[float, ...] = ()
+    # random Fourier features sin/cos(2π B_c [q_s; q_g]) appended to the FiLM conditioning vector.
+    # The pointwise path sees its position through Fourier features, but the conditioning MLP sees
+    # plain endpoint coordinates, a smooth function of which cannot switch routes sharply (which
+    # side of an obstacle) between nearby start–goal pairs. 0 = the paper's plain [q_s; q_g; emb(t)].
+    cond_fourier: int = 0
+    cond_fourier_scale: float = 1.0
 
     def __post_init__(self):
         if self.target not in TARGETS:
@@ -108,12 +114,15 @@ class FunctionSpaceDiffusion(nn.Module):
         self.register_buffer("q_hi", torch.tensor(q_upper, dtype=torch.float32))
         self.register_buffer("scale", torch.ones(dof) if scale is None else torch.tensor(scale, dtype=torch.float32))
         self.register_buffer("xi_std", self.prior.sine_variances().sqrt().float())  # [K]
-        cond_dim = 2 * dof + self.cfg.time_embed
+        cond_dim = 2 * dof + 2 * self.cfg.cond_fourier + self.cfg.time_embed
         in_ch = 2 * dof * (1 + self.cfg.pos_features) + 2 * self.cfg.fourier_features + len(self.cfg.clearance_scales)
         g = torch.Generator().manual_seed(1234)
         self.register_buffer("fourier_B", self.cfg.fourier_scale * torch.randn(dof, self.cfg.fourier_features,
                                                                                 generator=g),
                              persistent=False)  # rebuilt from the config and the fixed seed
+        g_c = torch.Generator().manual_seed(4321)
+        self.register_buffer("cond_fourier_B", self.cfg.cond_fourier_scale * torch.randn(
+            2 * dof, self.cfg.cond_fourier, generator=g_c), persistent=False)
         if self.cfg.backbone == "unet":
             from fsdbench.nn.unet import TemporalUNet
 
@@ -145,7 +154,11 @@ class FunctionSpaceDiffusion(nn.Module):
 
     def condition(self, q_s, q_g, t):
         qs, qg = self.normalise_q(q_s), self.normalise_q(q_g)
-        return torch.cat([qs, qg, timestep_embedding(t, self.cfg.time_embed)], dim=-1)
+        parts = [qs, qg]
+        if self.cfg.cond_fourier:
+            proj = (2 * torch.pi) * (torch.cat([qs, qg], dim=-1) @ self.cond_fourier_B)
+            parts += [torch.sin(proj), torch.cos(proj)]
+        return torch.cat([*parts, timestep_embedding(t, self.cfg.time_embed)], dim=-1)
 
     # -- model evaluation ---------------------------------------------------------------------
     def net_input(self, b_t, q_s, q_g, tau):
