@@ -300,8 +300,9 @@ def test_bad_model_settings():
 
 
 def test_model_rebuilds_from_init_args():
-    """A checkpoint holds init_args + state_dict; the fixed Fourier-feature matrices (input and conditioning) are rebuilt from
-    the config, so the rebuilt model predicts exactly what the original did."""
+    """A checkpoint holds init_args + state_dict; the fixed Fourier-feature matrices (input and
+    conditioning) are rebuilt from the config, so the rebuilt model predicts exactly what the
+    original did."""
     torch.manual_seed(0)
     m = _model(fourier_features=8, cond_fourier=4)
     again = FunctionSpaceDiffusion(**m.init_args).eval()

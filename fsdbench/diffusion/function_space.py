@@ -74,6 +74,8 @@ class FSDConfig:
     # The pointwise path sees its position through Fourier features, but the conditioning MLP sees
     # plain endpoint coordinates, a smooth function of which cannot switch routes sharply (which
     # side of an obstacle) between nearby start–goal pairs. 0 = the paper's plain [q_s; q_g; emb(t)].
+    # Off: 64 features (σ = 2) over-fit on simple2d, 59.0 % against 63.3 % on validation queries at
+    # 9k steps (results/RESULTS.md item 19).
     cond_fourier: int = 0
     cond_fourier_scale: float = 1.0
 
