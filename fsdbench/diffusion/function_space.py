@@ -90,6 +90,12 @@ class FSDConfig:
                                       gamma=self.gamma, normalize=True, white=self.white)
 
 
+def _fourier_features(x: torch.Tensor, B: torch.Tensor) -> list[torch.Tensor]:
+    """[sin(2π x B), cos(2π x B)]: random Fourier features of x [..., d] for a fixed B [d, F]."""
+    proj = (2 * torch.pi) * (x @ B)
+    return [torch.sin(proj), torch.cos(proj)]
+
+
 class FunctionSpaceDiffusion(nn.Module):
     """Network + spectral prior + normalisation. Rebuilds from `init_args` (saved in checkpoints)."""
 
@@ -158,8 +164,7 @@ class FunctionSpaceDiffusion(nn.Module):
         qs, qg = self.normalise_q(q_s), self.normalise_q(q_g)
         parts = [qs, qg]
         if self.cfg.cond_fourier:
-            proj = (2 * torch.pi) * (torch.cat([qs, qg], dim=-1) @ self.cond_fourier_B)
-            parts += [torch.sin(proj), torch.cos(proj)]
+            parts += _fourier_features(torch.cat([qs, qg], dim=-1), self.cond_fourier_B)
         return torch.cat([*parts, timestep_embedding(t, self.cfg.time_embed)], dim=-1)
 
     # -- model evaluation ---------------------------------------------------------------------
@@ -181,8 +186,7 @@ class FunctionSpaceDiffusion(nn.Module):
             arg = x_abs[..., None, :] * octave[:, None]  # [B, N, J, C]
             feats.append(torch.stack([torch.sin(arg), torch.cos(arg)], dim=-2).flatten(-3))
         if self.cfg.fourier_features:
-            proj = (2 * torch.pi) * (x_abs @ self.fourier_B)
-            feats += [torch.sin(proj), torch.cos(proj)]
+            feats += _fourier_features(x_abs, self.fourier_B)
         return torch.cat(feats, dim=-1)
 
     def predict(self, b_t, t, q_s, q_g, N: int):

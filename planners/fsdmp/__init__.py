@@ -100,10 +100,14 @@ class FSDMPPlanner(LearnedPlanner):
         return replace(GuideConfig(), **{**self.env_guide_defaults.get(self.env.name, {}),
                                          **self.options.get("guide_overrides", {})})
 
+    def sampler_options(self) -> dict:
+        """The DDIM sampler's keyword arguments: the class defaults, overridden by the planner's options."""
+        return {"steps": int(self.options.get("steps", self.ddim_steps)),
+                "eta": float(self.options.get("eta", self.eta)), "rho": float(self.options.get("rho", self.rho)),
+                "noise_scale": float(self.options.get("noise_scale", self.noise_scale))}
+
     def settings(self, guide: bool) -> dict:
-        out = {**super().settings(guide), "steps": int(self.options.get("steps", self.ddim_steps)),
-               "eta": float(self.options.get("eta", self.eta)), "rho": float(self.options.get("rho", self.rho)),
-               "noise_scale": float(self.options.get("noise_scale", self.noise_scale))}
+        out = {**super().settings(guide), **self.sampler_options()}
         if guide:
             out["guide"] = self.without_later_defaults(asdict(self.guide_config()), GuideConfig.LATER_FIELDS)
         # the values that reproduce the sampler from before each option existed
@@ -118,10 +122,7 @@ class FSDMPPlanner(LearnedPlanner):
         gen, q_s, q_g = self.sampling_inputs(problem, n_samples)
         gcfg = self.guide_config() if guide else None
         cost = TrajectoryCost.from_config(self.env, problem.setting, gcfg) if guide else None
-        out = ddim_sample(model, q_s, q_g, N, steps=int(self.options.get("steps", self.ddim_steps)),
-                          eta=float(self.options.get("eta", self.eta)), cost=cost, guide=gcfg, generator=gen,
-                          rho=float(self.options.get("rho", self.rho)),
-                          noise_scale=float(self.options.get("noise_scale", self.noise_scale)))
+        out = ddim_sample(model, q_s, q_g, N, cost=cost, guide=gcfg, generator=gen, **self.sampler_options())
         out = out.double().numpy()
         out[:, 0], out[:, -1] = problem.q_start, problem.q_goal  # float32 -> float64 round-off only
         return out
