@@ -315,7 +315,8 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
 
 
 @app.command()
-def plan(method: str = typer.Option(..., "--method"), env: str = typer.Option(..., "--env"),
+def plan(method: str = typer.Option(..., "--method", help="a planner, or planner@tag for a probe model "
+                                    "(the models/<planner>/<env>-<tag> that `train --set` wrote)"), env: str = typer.Option(..., "--env"),
          setting: str = typer.Option("train", "--setting"),
          start: str = typer.Option(None, "--start"), goal: str = typer.Option(None, "--goal"),
          query: int = typer.Option(None, "--query", help="query K of the fixed evaluation stream (the store's query column)"),
@@ -335,11 +336,11 @@ def plan(method: str = typer.Option(..., "--method"), env: str = typer.Option(..
     from fsdbench.env import check_setting
     from fsdbench.geometry.validity import ValidityChecker
     from fsdbench.planner import Problem
-    from fsdbench.registry import get_env, get_planner_class
+    from fsdbench.registry import get_env, get_method_class, make_planner
 
     e = get_env(env)
     check_setting(setting)
-    cls = get_planner_class(method)
+    get_method_class(method)
     if samples < 1:
         raise UserError("--samples must be at least 1")
     if query is not None:
@@ -356,7 +357,7 @@ def plan(method: str = typer.Option(..., "--method"), env: str = typer.Option(..
     problem = Problem(e, setting, np.array(q_s), np.array(q_g))
     if sampling_steps is not None and sampling_steps < 1:
         raise UserError("--sampling-steps must be at least 1")
-    planner = cls(e, seed=seed, **({"steps": sampling_steps} if sampling_steps else {}))
+    planner = make_planner(method, e, seed=seed, **({"steps": sampling_steps} if sampling_steps else {}))
     planner.check_N(N)
     guided = (setting == "extra") if guide is None else guide
     if getattr(planner, "learned", False):
@@ -374,7 +375,7 @@ def plan(method: str = typer.Option(..., "--method"), env: str = typer.Option(..
 
 
 @app.command()
-def diagnose(method: str = typer.Argument("fsdmp", help="fsdmp or one of its variants"),
+def diagnose(method: str = typer.Argument("fsdmp", help="fsdmp or one of its variants (planner@tag: a probe model)"),
              env: str = typer.Option(..., "--env"),
              paths: int = typer.Option(400, "--paths", help="training paths to start from"),
              seed: int = typer.Option(0, "--seed"), workdir: Path = WorkdirOpt):
@@ -384,15 +385,15 @@ def diagnose(method: str = typer.Argument("fsdmp", help="fsdmp or one of its var
     from rich.table import Table
 
     from fsdbench.evaluation import diagnostics
-    from fsdbench.registry import get_env, get_planner_class
+    from fsdbench.registry import get_env, get_method_class, make_planner
 
     e = get_env(env)
-    cls = get_planner_class(method)
+    cls = get_method_class(method)
     if not hasattr(cls, "ddim_steps"):
         raise UserError(f"diagnose needs a function-space diffusion planner (fsdmp and its variants), not {method}")
     if paths < 1:
         raise UserError("--paths must be at least 1")
-    planner = cls(e)
+    planner = make_planner(method, e)
     x, q_s, q_g = diagnostics.training_paths(planner, paths, seed)
     steps, eta = planner.ddim_steps, planner.eta
     console = _console()
@@ -431,7 +432,9 @@ def _store_rows(store: Path | None):
 
 @app.command("eval")
 def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
-             methods: str = typer.Option("all", "--methods", help="all | ablation | m1,m2"),
+             methods: str = typer.Option("all", "--methods", help="all | ablation | m1,m2; m@tag: the probe "
+                                         "model models/<m>/<env>-<tag> that `train --set` wrote, "
+                                         "stored and tabled as its own method"),
              N: list[int] = typer.Option([64, 1024], "--N", help="resolutions (repeat or space-separated)"),
              setting: str = typer.Option("both", "--setting", help="train | extra | both"),
              queries: int = typer.Option(120, "--queries"), samples: int = typer.Option(100, "--samples"),
@@ -557,7 +560,7 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
 
     from fsdbench.evaluation import plots, queries
     from fsdbench.learned import model_dir
-    from fsdbench.registry import get_env, get_planner_class
+    from fsdbench.registry import MODEL_TAG_SEP, get_env, get_method_class, make_planner, split_method
 
     valid = ("cross-resolution", "samples", "ablation", "curves", "all")
     if what not in valid:
@@ -567,14 +570,14 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
     e = get_env(env)
     if what in ("cross-resolution", "all") and e.robot.dof == 2:
         s, g = queries.load(e, "eval", 2)
-        fig = plots.cross_resolution_figure(get_planner_class(method)(e), e, "extra", s, g, samples=samples)
+        fig = plots.cross_resolution_figure(make_planner(method, e), e, "extra", s, g, samples=samples)
         fig.savefig(out / f"cross_resolution_{env}.png", dpi=110)
         console.print(f"wrote {out / f'cross_resolution_{env}.png'}")
     if what in ("samples", "all"):
         from fsdbench.planner import Problem
 
         s, g = queries.load(e, "eval", 1)
-        trajs = get_planner_class(method)(e).plan(Problem(e, "train", s[0], g[0]), samples, 64)
+        trajs = make_planner(method, e).plan(Problem(e, "train", s[0], g[0]), samples, 64)
         plots.environment_figure(e, "train", trajs=trajs, title=f"{method} on {env}, query 0").savefig(
             out / f"samples_{method}_{env}.png", dpi=110)
         console.print(f"wrote {out / f'samples_{method}_{env}.png'}")
@@ -592,15 +595,16 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
         methods = [m for m in method.split(",") if m]
         logs = {}
         for m in methods:
-            get_planner_class(m)  # an unknown name is a clear error, not a silently missing line
-            log = model_dir(m, env) / "log.jsonl"
+            get_method_class(m)  # an unknown name is a clear error, not a silently missing line
+            base, tag = split_method(m)
+            log = model_dir(base, env, tag) / "log.jsonl"
             if log.exists():
                 logs[f"{m} {env}"] = [_json.loads(x) for x in log.read_text().splitlines() if x.strip()]
             elif len(methods) > 1:
-                raise UserError(f"no training log for {m} on {env} ({log}); run `fsdbench train {m} --env {env} "
-                                "--eval-every K` first")
+                raise UserError(f"no training log for {m} on {env} ({log}); run `fsdbench train {base} --env {env} "
+                                + ("--set ... " if tag else "") + "--eval-every K` first")
         if logs:
-            name = f"learning_curve_{'_vs_'.join(methods)}_{env}.png"
+            name = f"learning_curve_{'_vs_'.join(methods)}_{env}.png".replace(MODEL_TAG_SEP, "_")
             plots.learning_curve_figure(logs).savefig(out / name, dpi=110)
             console.print(f"wrote {out / name}")
 

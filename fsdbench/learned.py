@@ -30,6 +30,8 @@ class LearnedPlanner(Planner):
 
     learned = True
     model_tag: str = ""
+    #: whether `<name>@<tag>` selects a probe model (models/<name>/<env>-<tag>, from `train --set`)
+    takes_model_tag = True
     #: the model-config dataclass whose fields `fsdbench train --set KEY=VALUE` may set, next to the
     #: TrainConfig fields; None: the planner's train() takes no --set
     settable_config: type | None = None
@@ -42,11 +44,19 @@ class LearnedPlanner(Planner):
 
     @classmethod
     def tag_for(cls, options: dict) -> str:
-        return cls.model_tag
+        return options.get("model_tag") or cls.model_tag
+
+    def settings(self, guide: bool) -> dict:
+        out = super().settings(guide)
+        # which model is recorded as its checkpoint id; the tag only found the file
+        out["options"] = {k: v for k, v in out["options"].items() if k != "model_tag"}
+        return out
 
     @classmethod
     def train_command(cls, env_name: str, **options) -> str:
-        return f"fsdbench train {cls.name} --env {env_name}"
+        cmd = f"fsdbench train {cls.name} --env {env_name}"
+        tag = options.get("model_tag")
+        return cmd + (f" with the --set options that make the tag '{tag}'" if tag else "")
 
     def load(self):
         if self._model is None:

@@ -50,6 +50,36 @@ def get_planner_class(name: str):
     return _load(eps[name])
 
 
+MODEL_TAG_SEP = "@"
+
+
+def split_method(spec: str) -> tuple[str, str]:
+    """`fsdmp@set-width128` -> ("fsdmp", "set-width128"): a planner and the tag of one of its probe
+    models (`models/<planner>/<env>-<tag>`, the directory `fsdbench train --set` writes); no tag: ""."""
+    name, _, tag = spec.partition(MODEL_TAG_SEP)
+    return name.strip(), tag.strip()
+
+
+def get_method_class(spec: str):
+    """The planner class of a method spec (`name` or `name@tag`); a tag on a planner that takes none
+    is a UserError."""
+    name, tag = split_method(spec)
+    cls = get_planner_class(name)
+    if tag and not getattr(cls, "takes_model_tag", False):
+        takers = [n for n in planner_names() if getattr(get_planner_class(n), "takes_model_tag", False)]
+        raise UserError(f"'{spec}': planner '{name}' has no probe models to select with '@'; "
+                        f"planners that do: {', '.join(takers)}")
+    return cls
+
+
+def make_planner(spec: str, env, **options):
+    """A planner for `env` from a method spec: `fsdmp` (its default model) or `fsdmp@<tag>` (the probe
+    model that `fsdbench train fsdmp --set ...` wrote under the tag)."""
+    cls = get_method_class(spec)
+    tag = split_method(spec)[1]
+    return cls(env, **({"model_tag": tag} if tag else {}), **options)
+
+
 def parse_env_list(spec: str) -> list[str]:
     """'all' or a comma-separated list of environment names, validated."""
     names = env_names() if spec == "all" else [s.strip() for s in spec.split(",") if s.strip()]

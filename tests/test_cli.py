@@ -73,6 +73,7 @@ COMMANDS: dict[str, tuple[list[str], bool]] = {
     "train-set-own-option": (["train", "fsdmp", "--env", "simple2d", "--set", "steps=5"], False),
     "train-set-bad-value": (["train", "fsdmp", "--env", "simple2d", "--set", "alpha=x"], False),
     "train-set-not-settable": (["train", "mpd", "--env", "simple2d", "--set", "lr=1e-4"], False),
+    "plan-tag-on-unlearned": (["plan", "--method", "gpmp@set-x", "--env", "simple2d", "--query", "0"], False),
     "plan-fsdmp-no-model": (["plan", "--method", "fsdmp", "--env", "simple2d", "--query", "0"], False),
     "unknown-option": (["envs", "--bogus"], False),
     "plugin-envs": (["envs"], True),
@@ -341,6 +342,7 @@ def test_unknown_env_lists_valid_names(cli):
         ("train-set-own-option", "'steps=5'"),
         ("train-set-bad-value", "'x'"),
         ("train-set-not-settable", "takes no --set"),
+        ("plan-tag-on-unlearned", "no probe models"),
     ],
 )
 def test_bad_input(cli, name, expect):

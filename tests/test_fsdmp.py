@@ -158,6 +158,47 @@ def test_set_overrides_reach_a_tagged_probe_model(smoke_simple2d, tmp_path, monk
     assert not (tmp_path / "models" / "fsdmp" / "simple2d").exists()
 
 
+def test_a_probe_model_is_evaluated_and_tabled_under_its_tag(smoke_simple2d, tmp_path, monkeypatch):
+    """`fsdmp@<tag>` selects the probe model that `train --set` wrote: its rows are stored under that
+    method name, never over the default model's, with the same settings id as the untagged planner
+    (the checkpoint id tells the models apart), and Table I shows it as its own row. A tag on a
+    planner without probe models is a clear error."""
+    import shutil
+
+    from fsdbench.evaluation.runner import EvalSpec, parse_methods, run
+    from fsdbench.evaluation.store import ResultStore
+    from fsdbench.evaluation.tables import aggregate, benchmark_table, compare_table
+    from fsdbench.registry import make_planner
+
+    home, _ = smoke_simple2d
+    shutil.copytree(home / "datasets", tmp_path / "datasets")
+    monkeypatch.setenv("FSDBENCH_HOME", str(tmp_path))
+    spec = "fsdmp@set-width16"
+    path = get_planner_class("fsdmp").train("simple2d", profile="smoke", steps=2, progress=False,
+                                            tag="set-width16", **SMALL)
+    env = get_env("simple2d")
+    planner = make_planner(spec, env)
+    assert planner.checkpoint_path == path
+    assert planner.settings_id(False) == get_planner_class("fsdmp")(env).settings_id(False)
+    with pytest.raises(UserError, match="no trained fsdmp model.*set-width32"):
+        make_planner("fsdmp@set-width32", env).load()
+    for bad in ("gpmp@x", "mpd-retrain@x"):
+        with pytest.raises(UserError, match="no probe models"):
+            parse_methods(bad)
+    store = ResultStore(tmp_path / "store")
+    out = run(EvalSpec(["simple2d"], parse_methods(spec), ["train"], [64], queries=1, samples=2), store,
+              progress=False)
+    assert out["written"] == 1
+    rows = store.rows()
+    assert rows.method.tolist() == [spec] and rows.checkpoint_id.iloc[0] == planner.checkpoint_id
+    agg = aggregate(rows)
+    table = benchmark_table(agg)
+    simple = table[table.Env == "Simple2D"].Method.tolist()
+    assert simple.index("FSD-MP [set-width16]") == simple.index("FSD-MP") + 1
+    assert "FSD-MP [set-width16]" not in table[table.Env == "Dense2D"].Method.tolist()
+    assert compare_table(agg).method.tolist() == ["FSD-MP [set-width16]"]
+
+
 def test_a_killed_training_resumes_from_its_timed_checkpoint(tmp_path, monkeypatch):
     """With wall-time checkpoints (here after every step) a run killed between the step-count
     checkpoints resumes from its last step and ends where an uninterrupted run ends; log records

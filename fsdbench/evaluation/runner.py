@@ -30,7 +30,8 @@ class EvalSpec:
 
 
 def parse_methods(spec: str) -> list[str]:
-    from fsdbench.registry import get_planner_class, planner_names
+    """`all`, `ablation` or a comma-separated list of method specs (`fsdmp`, `fsdmp@set-width128`)."""
+    from fsdbench.registry import get_method_class, planner_names
 
     if spec == "all":
         return [m for m in planner_names() if m != "linear" and not m.startswith("fsdmp-")]
@@ -38,7 +39,7 @@ def parse_methods(spec: str) -> list[str]:
         return [m for m in planner_names() if m == "fsdmp" or m.startswith("fsdmp-")]
     names = [m.strip() for m in spec.split(",") if m.strip()]
     for m in names:
-        get_planner_class(m)
+        get_method_class(m)
     return names
 
 
@@ -58,7 +59,7 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
     from fsdbench.evaluation.tables import NOT_APPLICABLE
     from fsdbench.geometry.validity import ValidityChecker
     from fsdbench.planner import Problem
-    from fsdbench.registry import get_env, get_planner_class
+    from fsdbench.registry import get_env, make_planner
     from fsdbench.runtime import git_commit, torch_setup
 
     torch_setup()
@@ -74,8 +75,7 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
             query_sets = {setting: qmod.select(env, setting, spec.queries, spec.query_set)
                           for setting in spec.settings}
             for method in spec.methods:
-                cls = get_planner_class(method)
-                planner = cls(env, seed=spec.seed)
+                planner = make_planner(method, env, seed=spec.seed)
                 for setting in spec.settings:
                     index, set_starts, set_goals = query_sets[setting]
                     starts = dict(zip(index.tolist(), set_starts, strict=True))

@@ -23,6 +23,25 @@ ABL_N = (32, 64, 256, 512, 1024)
 NOT_APPLICABLE = {("mpd", 1024), ("mpd-retrain", 64)}
 
 
+def method_title(method: str) -> str:
+    """The display name of a method spec: `FSD-MP`, or `FSD-MP [set-width128]` for a probe model."""
+    from fsdbench.registry import split_method
+
+    base, tag = split_method(method)
+    return METHOD_TITLES.get(base, base) + (f" [{tag}]" if tag else "")
+
+
+def bench_methods(agg: pd.DataFrame, env: str | None = None) -> list[str]:
+    """Table I's methods, each followed by its probe models (`fsdmp@<tag>`) that have rows (in `env`)."""
+    from fsdbench.registry import split_method
+
+    present = sorted(set(agg.method if env is None else agg[agg.env == env].method)) if len(agg) else []
+    out = []
+    for base in BENCH_METHODS:
+        out += [base] + [m for m in present if split_method(m)[0] == base and split_method(m)[1]]
+    return out
+
+
 def aggregate(rows: pd.DataFrame) -> pd.DataFrame:
     """One line per (env, method, setting, N): success and valid (%) with 95% intervals."""
     out = []
@@ -63,13 +82,16 @@ def _fmt(v) -> str:
 
 
 def _cell(agg, env, method, setting, N, field, paper=None):
-    if (method, N) in NOT_APPLICABLE:
+    from fsdbench.registry import split_method
+
+    base = split_method(method)[0]  # a probe model is compared with its planner's paper figure
+    if (base, N) in NOT_APPLICABLE:
         return "--"
     m = agg[(agg.env == env) & (agg.method == method) & (agg.setting == setting) & (agg.N == N)]
     ours = "n/r" if not len(m) else f"{m.iloc[0][field]:.1f}"
     if paper is None:
         return ours
-    p = paper[(paper.env == env) & (paper.method == method) & (paper.N == N)]
+    p = paper[(paper.env == env) & (paper.method == base) & (paper.N == N)]
     if "setting" in paper:
         p = p[p.setting == setting]
     pv = p.iloc[0][field] if len(p) else math.nan
@@ -82,8 +104,8 @@ def benchmark_table(agg: pd.DataFrame, vs_paper: bool = False) -> pd.DataFrame:
     paper = paper_tables()[0] if vs_paper else None
     recs = []
     for env in ENVS:
-        for method in BENCH_METHODS:
-            rec = {"Env": ENV_TITLES[env], "Method": METHOD_TITLES[method]}
+        for method in bench_methods(agg, env):
+            rec = {"Env": ENV_TITLES[env], "Method": method_title(method)}
             for setting, N in BENCH_COLS:
                 group = "Train" if setting == "train" else "Extra"
                 for field, title in (("success", "Succ."), ("valid", "Valid")):
@@ -111,14 +133,17 @@ def _paper_fmt(v: float) -> str:
 def compare_table(agg: pd.DataFrame) -> pd.DataFrame:
     """Every Table I cell we ran, one line each, next to the paper's: queries, success, valid with
     its 95 % interval, and the difference in valid rate (results/RESULTS.md)."""
+    from fsdbench.registry import split_method
+
     paper = paper_tables()[0]
     recs = []
     order = {e: i for i, e in enumerate(ENVS)}
-    cells = agg[agg.method.isin(BENCH_METHODS)].assign(_env=lambda d: d.env.map(order))
+    cells = agg[agg.method.isin(bench_methods(agg))].assign(_env=lambda d: d.env.map(order))
     for r in cells.sort_values(["_env", "method", "setting", "N"]).itertuples():
-        p = paper[(paper.env == r.env) & (paper.method == r.method) & (paper.setting == r.setting) & (paper.N == r.N)]
+        base = split_method(r.method)[0]
+        p = paper[(paper.env == r.env) & (paper.method == base) & (paper.setting == r.setting) & (paper.N == r.N)]
         p_succ, p_valid = (p.iloc[0]["success"], p.iloc[0]["valid"]) if len(p) else (math.nan, math.nan)
-        recs.append({"env": ENV_TITLES[r.env], "method": METHOD_TITLES[r.method],
+        recs.append({"env": ENV_TITLES[r.env], "method": method_title(r.method),
                      "setting": "extra (guided)" if r.setting == "extra" else "train (prior)", "N": int(r.N),
                      "queries × samples": f"{r.queries} × {round(r.samples / r.queries)}",
                      "success (ours / paper)": f"{r.success:.0f} / {_paper_fmt(p_succ)}",
@@ -135,7 +160,7 @@ def long_csv(agg: pd.DataFrame, which: str) -> pd.DataFrame:
     if which == "ablation":
         agg = agg[agg.method.isin(ABL_METHODS) & agg.env.isin(ABL_ENVS) & (agg.setting == "train")]
     elif which == "benchmark":
-        agg = agg[agg.method.isin(BENCH_METHODS)]
+        agg = agg[agg.method.isin(bench_methods(agg))]
     cols = ["env", "method", "setting", "N", "success", "valid", "queries", "samples",
             "success_lo", "success_hi", "valid_lo", "valid_hi", "plan_seconds"]
     return agg[cols].sort_values(["env", "method", "setting", "N"]).round(3)

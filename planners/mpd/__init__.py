@@ -392,6 +392,7 @@ class MPDRetrainPlanner(MPDPlanner):
     description = "MPD retrained from scratch at the target N (one checkpoint per N; U-Net depth per N)"
     supported_N = None
     default_N = 1024
+    takes_model_tag = False  # its model directories are tagged by N
 
     def __init__(self, env, checkpoint=None, **options):
         super().__init__(env, checkpoint, **options)
