@@ -82,8 +82,13 @@ class FSDMPPlanner(LearnedPlanner):
     #: steps that suit simple2d push samples into neighbouring obstacles.
     #: Guide-only steps after the chain (30 queries x 50 samples, extra setting, N=64), extra_steps
     #: 4 / 20 / 40: simple2d 88.3 / 95.5 / 96.5 % valid (success 100 %); dense2d 48.7 / 62.1 / 65.5 %
-    #: (success 80 / 87 / 87 %); 10 inner steps instead of 5 gave 59.2 %, margin 0.05 34.5 %. The
-    #: point mass takes 40 (their cost is a cost gradient each, no network evaluation); the Panda
+    #: (success 80 / 87 / 87 %); 10 inner steps instead of 5 gave 59.2 %, margin 0.05 34.5 %.
+    #: More, on the reference set of the validation stream (Table I models, 50 samples, N=64; each
+    #: step is one cost gradient, no network evaluation, and moves only samples still in collision):
+    #: simple2d 40 / 80 / 160 gave 97.7 / 99.3 / 98.9 % on queries 0-29 (weight 20: 95.5, 10 inner
+    #: steps: 97.1) and 40 / 80 / 120 gave 96.3 / 99.4 / 99.2 % on queries 30-69; dense2d 40 / 80 /
+    #: 160 / 320 gave 59.1 / 65.5 / 72.2 / 72.4 % on queries 0-29 and 40 / 160 gave 78.2 / 86.1 % on
+    #: queries 30-59, success unchanged (80 / 93 %). So simple2d takes 80 and dense2d 160; the Panda
     #: keeps 4 (untested there, and each step is a forward-kinematics gradient at every waypoint).
     #: The Panda (6 validation queries x 40 samples, extra setting, N=64, 16k / 4k-step models): at
     #: the point-mass weight 10, spheres3d guidance drove joints up to 9 rad past their limits (3.3 %
@@ -92,7 +97,7 @@ class FSDMPPlanner(LearnedPlanner):
     #: weight 1 / 3 / 10 gave 66.7 / 83.3 / 89.6 %; with the hinge 10 / 20 / 40 gave 91.2 / 97.1 /
     #: 77.9 % (success 100 %). Guidance cost on 128 waypoints at any N (K = 32 modes are resolved by far fewer):
     #: guided planning at N=1024 costs about what N=128 does instead of 16x N=64.
-    env_guide_defaults = {"simple2d": {"extra_steps": 40}, "dense2d": {"weight": 2.0, "extra_steps": 40},
+    env_guide_defaults = {"simple2d": {"extra_steps": 80}, "dense2d": {"weight": 2.0, "extra_steps": 160},
                           "spheres3d": {"weight": 2.0, "limits_weight": 5.0, "grid": 128},
                           "warehouse": {"weight": 20.0, "limits_weight": 5.0, "grid": 128}}
 
