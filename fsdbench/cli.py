@@ -503,14 +503,14 @@ def table(which: str = typer.Option("all", "--which",
     from fsdbench.evaluation.tables import (
         QUERY_SET_NOTES,
         endpoint_clearance_split,
-        mixed_checkpoints,
+        mixed_cells,
         render,
         select_queries,
         to_markdown,
     )
 
     rows = select_queries(_store_rows(store), query_set, queries)
-    for line in mixed_checkpoints(rows):  # stderr, so the table on stdout stays clean
+    for line in mixed_cells(rows):  # stderr, so the table on stdout stays clean
         typer.echo(f"warning: {line}; re-run `fsdbench eval` for that cell", err=True)
     if endpoint_clearance is not None:
         if not len(rows):

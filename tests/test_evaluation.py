@@ -233,13 +233,19 @@ def test_rows_made_with_other_planner_settings_are_redone(tmp_path):
     assert store.unchecked_settings == {"dense2d/extra/fsdmp/N64"}
 
 
-def test_table_flags_cells_mixing_checkpoints():
-    from fsdbench.evaluation.tables import mixed_checkpoints
+def test_table_flags_cells_mixing_checkpoints_or_settings():
+    from fsdbench.evaluation.tables import mixed_cells
 
-    rows = _hand_rows().assign(checkpoint_id="a")
-    assert mixed_checkpoints(rows) == []
-    rows.loc[(rows["method"] == "fsdmp") & (rows["N"] == 64) & (rows["query"] == 3), "checkpoint_id"] = "b"
-    assert mixed_checkpoints(rows) == ["simple2d fsdmp train N=64: rows from 2 checkpoints"]
+    rows = _hand_rows().assign(checkpoint_id="a", settings_id="s")
+    assert mixed_cells(rows) == []
+    one = (rows["method"] == "fsdmp") & (rows["N"] == 64) & (rows["query"] == 3)
+    rows.loc[one, "checkpoint_id"] = "b"
+    assert mixed_cells(rows) == ["simple2d fsdmp train N=64: rows from 2 checkpoints"]
+    rows.loc[one, ["checkpoint_id", "settings_id"]] = ["a", "t"]
+    assert mixed_cells(rows) == ["simple2d fsdmp train N=64: rows from 2 planner settings"]
+    rows.loc[one, "settings_id"] = None  # a row from before settings were recorded
+    assert mixed_cells(rows) == ["simple2d fsdmp train N=64: 1 row from before planner settings were "
+                                 "recorded, beside newer ones"]
 
 
 def test_endpoint_clearance_split_partitions_queries_by_their_endpoints(workdir):

@@ -61,13 +61,25 @@ def aggregate(rows: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def mixed_checkpoints(rows: pd.DataFrame) -> list[str]:
-    """Cells whose rows come from more than one checkpoint (a partial re-evaluation after retraining)."""
-    if rows is None or not len(rows) or "checkpoint_id" not in rows:
-        return []
-    ids = rows.assign(checkpoint_id=rows["checkpoint_id"].fillna("none"))
-    n = ids.groupby(["env", "method", "setting", "N"])["checkpoint_id"].nunique()
-    return [f"{e} {m} {s} N={N}: rows from {k} checkpoints" for (e, m, s, N), k in n.items() if k > 1]
+def mixed_cells(rows: pd.DataFrame) -> list[str]:
+    """Cells whose rows come from more than one checkpoint or planner settings id (a partial
+    re-evaluation after retraining, or after a changed default)."""
+    out = []
+    if rows is None or not len(rows):
+        return out
+    cells = ["env", "method", "setting", "N"]
+    if "checkpoint_id" in rows:
+        n = rows.assign(checkpoint_id=rows["checkpoint_id"].fillna("none")).groupby(cells)["checkpoint_id"].nunique()
+        out += [f"{e} {m} {s} N={N}: rows from {k} checkpoints" for (e, m, s, N), k in n.items() if k > 1]
+    if "settings_id" in rows:
+        for (e, m, s, N), ids in rows.groupby(cells)["settings_id"]:
+            if ids.nunique() > 1:
+                out.append(f"{e} {m} {s} N={N}: rows from {ids.nunique()} planner settings")
+            elif ids.isna().any() and ids.notna().any():  # the store kept them unchecked (ResultStore.has)
+                k = int(ids.isna().sum())
+                out.append(f"{e} {m} {s} N={N}: {k} row{'s' * (k != 1)} from before planner settings "
+                           "were recorded, beside newer ones")
+    return out
 
 
 def paper_tables() -> tuple[pd.DataFrame, pd.DataFrame]:
