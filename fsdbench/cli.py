@@ -316,7 +316,8 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
 
 @app.command()
 def plan(method: str = typer.Option(..., "--method", help="a planner, or planner@tag for a probe model "
-                                    "(the models/<planner>/<env>-<tag> that `train --set` wrote)"), env: str = typer.Option(..., "--env"),
+                                    "(the models/<planner>/<env>-<tag> that `train --set` wrote)"),
+         env: str = typer.Option(..., "--env"),
          setting: str = typer.Option("train", "--setting"),
          start: str = typer.Option(None, "--start"), goal: str = typer.Option(None, "--goal"),
          query: int = typer.Option(None, "--query", help="query K of the fixed evaluation stream (the store's query column)"),
