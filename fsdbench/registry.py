@@ -75,9 +75,8 @@ def get_method_class(spec: str):
 def make_planner(spec: str, env, **options):
     """A planner for `env` from a method spec: `fsdmp` (its default model) or `fsdmp@<tag>` (the probe
     model that `fsdbench train fsdmp --set ...` wrote under the tag)."""
-    cls = get_method_class(spec)
     tag = split_method(spec)[1]
-    return cls(env, **({"model_tag": tag} if tag else {}), **options)
+    return get_method_class(spec)(env, **({"model_tag": tag} if tag else {}), **options)
 
 
 def parse_env_list(spec: str) -> list[str]:

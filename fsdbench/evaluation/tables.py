@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from fsdbench.evaluation.metrics import bootstrap_interval, wilson_interval
+from fsdbench.registry import get_env, split_method
 
 ENVS = ("simple2d", "dense2d", "spheres3d", "warehouse")
 ENV_TITLES = {"simple2d": "Simple2D", "dense2d": "Dense2D", "spheres3d": "Spheres3D", "warehouse": "Warehouse"}
@@ -25,20 +26,17 @@ NOT_APPLICABLE = {("mpd", 1024), ("mpd-retrain", 64)}
 
 def method_title(method: str) -> str:
     """The display name of a method spec: `FSD-MP`, or `FSD-MP [set-width128]` for a probe model."""
-    from fsdbench.registry import split_method
-
     base, tag = split_method(method)
     return METHOD_TITLES.get(base, base) + (f" [{tag}]" if tag else "")
 
 
 def bench_methods(agg: pd.DataFrame, env: str | None = None) -> list[str]:
     """Table I's methods, each followed by its probe models (`fsdmp@<tag>`) that have rows (in `env`)."""
-    from fsdbench.registry import split_method
-
     present = sorted(set(agg.method if env is None else agg[agg.env == env].method)) if len(agg) else []
+    probes = [(split_method(spec), spec) for spec in present]
     out = []
     for base in BENCH_METHODS:
-        out += [base] + [m for m in present if split_method(m)[0] == base and split_method(m)[1]]
+        out += [base] + [spec for (name, tag), spec in probes if name == base and tag]
     return out
 
 
@@ -94,8 +92,6 @@ def _fmt(v) -> str:
 
 
 def _cell(agg, env, method, setting, N, field, paper=None):
-    from fsdbench.registry import split_method
-
     base = split_method(method)[0]  # a probe model is compared with its planner's paper figure
     if (base, N) in NOT_APPLICABLE:
         return "--"
@@ -145,8 +141,6 @@ def _paper_fmt(v: float) -> str:
 def compare_table(agg: pd.DataFrame) -> pd.DataFrame:
     """Every Table I cell we ran, one line each, next to the paper's: queries, success, valid with
     its 95 % interval, and the difference in valid rate (results/RESULTS.md)."""
-    from fsdbench.registry import split_method
-
     paper = paper_tables()[0]
     recs = []
     order = {e: i for i, e in enumerate(ENVS)}
@@ -217,8 +211,6 @@ def select_queries(rows: pd.DataFrame, query_set: str = "reference", queries: in
     query_sets.check_query_set(query_set)
     if query_set == "dataset" or not len(rows):
         return first_queries(rows, queries)
-    from fsdbench.registry import get_env
-
     keep = []
     for (env_name, setting), g in rows.groupby(["env", "setting"]):
         index = query_sets.set_indices(get_env(env_name), setting, int(g["query"].max()) + 1, query_set)
@@ -256,8 +248,6 @@ def endpoint_clearance_split(rows: pd.DataFrame, clearance: float) -> pd.DataFra
     sits on queries that begin or end close to an obstacle (a dataset built with a wider cutoff
     never starts there)."""
     from fsdbench.evaluation import queries as query_sets
-    from fsdbench.registry import get_env
-
     out = []
     for (env_name, setting), g in rows.groupby(["env", "setting"]):
         env = get_env(env_name)
