@@ -88,8 +88,11 @@ class FSDMPPlanner(LearnedPlanner):
     #: simple2d 40 / 80 / 160 gave 97.7 / 99.3 / 98.9 % on queries 0-29 (weight 20: 95.5, 10 inner
     #: steps: 97.1) and 40 / 80 / 120 gave 96.3 / 99.4 / 99.2 % on queries 30-69; dense2d 40 / 80 /
     #: 160 / 320 gave 59.1 / 65.5 / 72.2 / 72.4 % on queries 0-29 and 40 / 160 gave 78.2 / 86.1 % on
-    #: queries 30-59, success unchanged (80 / 93 %). So simple2d takes 80 and dense2d 160; the Panda
-    #: keeps 4 (untested there, and each step is a forward-kinematics gradient at every waypoint).
+    #: queries 30-59, success unchanged (80 / 93 %). So simple2d takes 80 and dense2d 160.
+    #: warehouse (session 17, its 16k-step model, validation reference set, N=64): 4 / 20 / 40 / 80
+    #: gave 97.5 / 98.8 / 98.8 / 98.8 % on queries 0-5 (40 samples), 20 and 80 both 99.4 % on
+    #: queries 14-39 (20 samples) and every setting 100 % on 6-13, so it takes 20, where the curve
+    #: flattens. spheres3d keeps 4 (not tuned: each step is a kinematics gradient at every waypoint).
     #: The Panda (6 validation queries x 40 samples, extra setting, N=64, 16k / 4k-step models): at
     #: the point-mass weight 10, spheres3d guidance drove joints up to 9 rad past their limits (3.3 %
     #: valid, 232 of 240 failing on limits); weight 0.3 / 1 / 3 gave 47.5 / 61.2 / 50.4 %, and with
@@ -99,7 +102,8 @@ class FSDMPPlanner(LearnedPlanner):
     #: guided planning at N=1024 costs about what N=128 does instead of 16x N=64.
     env_guide_defaults = {"simple2d": {"extra_steps": 80}, "dense2d": {"weight": 2.0, "extra_steps": 160},
                           "spheres3d": {"weight": 2.0, "limits_weight": 5.0, "grid": 128},
-                          "warehouse": {"weight": 20.0, "limits_weight": 5.0, "grid": 128}}
+                          "warehouse": {"weight": 20.0, "limits_weight": 5.0, "grid": 128,
+                                        "extra_steps": 20}}
 
     def guide_config(self) -> GuideConfig:
         return replace(GuideConfig(), **{**self.env_guide_defaults.get(self.env.name, {}),
