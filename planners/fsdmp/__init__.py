@@ -92,7 +92,10 @@ class FSDMPPlanner(LearnedPlanner):
     #: warehouse (session 17, its 16k-step model, validation reference set, N=64): 4 / 20 / 40 / 80
     #: gave 97.5 / 98.8 / 98.8 / 98.8 % on queries 0-5 (40 samples), 20 and 80 both 99.4 % on
     #: queries 14-39 (20 samples) and every setting 100 % on 6-13, so it takes 20, where the curve
-    #: flattens. spheres3d keeps 4 (not tuned: each step is a kinematics gradient at every waypoint).
+    #: flattens. spheres3d (session 18, its rebuilt 4k-step model, validation reference set, N=64,
+    #: 40 samples): 4 / 20 / 40 / 80 / 160 gave 62.2 / 67.8 / 68.8 / 71.0 / 77.5 % on queries 0-9
+    #: (success 80 / 90 / 100 / 100 / 100 %) and 4 / 80 / 160 gave 58.8 / 63.3 / 67.3 % on queries
+    #: 10-19, so it takes 160 (each step is a kinematics gradient at the 128 guidance waypoints).
     #: The Panda (6 validation queries x 40 samples, extra setting, N=64, 16k / 4k-step models): at
     #: the point-mass weight 10, spheres3d guidance drove joints up to 9 rad past their limits (3.3 %
     #: valid, 232 of 240 failing on limits); weight 0.3 / 1 / 3 gave 47.5 / 61.2 / 50.4 %, and with
@@ -101,7 +104,7 @@ class FSDMPPlanner(LearnedPlanner):
     #: 77.9 % (success 100 %). Guidance cost on 128 waypoints at any N (K = 32 modes are resolved by far fewer):
     #: guided planning at N=1024 costs about what N=128 does instead of 16x N=64.
     env_guide_defaults = {"simple2d": {"extra_steps": 80}, "dense2d": {"weight": 2.0, "extra_steps": 160},
-                          "spheres3d": {"weight": 2.0, "limits_weight": 5.0, "grid": 128},
+                          "spheres3d": {"weight": 2.0, "limits_weight": 5.0, "grid": 128, "extra_steps": 160},
                           "warehouse": {"weight": 20.0, "limits_weight": 5.0, "grid": 128,
                                         "extra_steps": 20}}
 
