@@ -54,7 +54,9 @@ class FSDMPPlanner(LearnedPlanner):
     #: x(1 − τ) is a valid path from q_g to q_s; a segment is a valid path between its own ends.
     #: Chosen per environment on its validation queries (20 x 20, N=64):
     #: - simple2d, 9000 steps: none 54.8 %, reversal 55.0 %, reversal + 2 segments 62.3 %;
-    #: - warehouse, 8000 steps: none 50 %, reversal + 2 segments 38 % (despite a lower validation loss).
+    #: - warehouse, 8000 steps: none 50 %, reversal + 2 segments 38 % (despite a lower validation loss);
+    #: - spheres3d, 4000 steps: none 11.75 / 8.75 % at 2k / 4k steps, reversal 11.0 / 10.75 % (a lower
+    #:   validation loss again, 0.0685 against 0.0714): no gain, so the Panda keeps none.
     augmentation = {"pointmass": (True, 2)}
     segment_min = 0.4
     #: spliced paths (fsdbench.data.augment.splices) per training path, per robot. Off: on simple2d
