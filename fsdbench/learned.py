@@ -32,6 +32,9 @@ class LearnedPlanner(Planner):
     model_tag: str = ""
     #: whether `<name>@<tag>` selects a probe model (models/<name>/<env>-<tag>, from `train --set`)
     takes_model_tag = True
+    #: whether the planner keeps one checkpoint per trajectory resolution N (mpd-retrain) rather
+    #: than one model for every N
+    model_per_N = False
     #: the model-config dataclass whose fields `fsdbench train --set KEY=VALUE` may set, next to the
     #: TrainConfig fields; None: the planner's train() takes no --set
     settable_config: type | None = None

@@ -129,9 +129,23 @@ def test_mpd_retrain_cli_train_and_plan(smoke_home, monkeypatch):
     from fsdbench.evaluation.bench import planning_times
 
     times = planning_times("mpd-retrain", "simple2d", (64, 128), samples=2, repeats=1)
-    assert set(times) == {(False, 128), (True, 128), "scaled_from"}
+    assert set(times) == {(False, 128), (True, 128), "scaled_from", "untrained"} and not times["untrained"]
     with pytest.raises(UserError, match="fsdbench train mpd-retrain"):
         planning_times("mpd-retrain", "simple2d", (64,), samples=2, repeats=1)
+
+
+@pytest.mark.parametrize("method", ["mpd-retrain", "fsdmp-white"])
+def test_bench_times_an_untrained_planner_on_a_stand_in_model(smoke_home, tmp_path, method):
+    """With no trained model, `fsdbench bench` times a freshly initialised one of the same
+    architecture (one per N for mpd-retrain) and marks the row, instead of leaving it out."""
+    from fsdbench.evaluation.bench import planning_times
+
+    times = planning_times(method, "simple2d", (32, 64), samples=2, repeats=1, untrained_dir=tmp_path)
+    assert times["untrained"] and {(False, 32), (True, 32), (False, 64), (True, 64)} <= set(times)
+    assert all(v > 0 for k, v in times.items() if isinstance(k, tuple))
+    stand_ins = {"mpd-retrain": ["mpd-retrain-simple2d-N32.pt", "mpd-retrain-simple2d-N64.pt"],
+                 "fsdmp-white": ["fsdmp-white-simple2d-N64.pt"]}[method]
+    assert sorted(p.name for p in tmp_path.glob("*.pt")) == stand_ins  # outside the models/ tree
 
 
 # ---- MPD-Spline ------------------------------------------------------------------------------------

@@ -102,35 +102,69 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
     return {"step_ms": 1000 * t, "gflops": flops / t / 1e9, "params": sum(p.numel() for p in model.parameters())}
 
 
-def planning_times(method: str, env_name: str, Ns, samples: int = 100, repeats: int = 3) -> dict:
+def untrained_checkpoint(cls, env, N: int, directory: Path) -> Path:
+    """A checkpoint of a freshly initialised model of `cls`'s architecture at training grid N.
+
+    `fsdbench bench` times a learned planner that has no trained model in the workdir on one of
+    these: the samplers run a fixed number of network evaluations and guidance steps whatever the
+    weights (guidance masks nothing out; a collision-free sample just gets a zero gradient), so the
+    time is that of the trained model's."""
+    from fsdbench.diffusion.checkpoint import class_path, save_checkpoint
+
+    model, _ = cls.bench_model(env, 1, N)
+    state = model.state_dict()
+    path = directory / f"{cls.name}-{env.name}-N{N}.pt"
+    save_checkpoint(path, {"model_class": class_path(model), "init_args": model.init_args, "state_dict": state,
+                           "ema_state_dict": state, "env": env.name, "step": 0})
+    return path
+
+
+def planning_times(method: str, env_name: str, Ns, samples: int = 100, repeats: int = 3,
+                   untrained_dir: Path | None = None) -> dict:
+    """Seconds to plan `samples` samples per (guided, N). A learned planner without a trained model
+    is timed on `untrained_checkpoint`s when `untrained_dir` is given (out["untrained"] says so)."""
     from fsdbench.evaluation import queries
     from fsdbench.planner import Problem
     from fsdbench.registry import get_env, get_planner_class
 
     env = get_env(env_name)
-    planner = get_planner_class(method)(env)
+    cls = get_planner_class(method)
+    planner = cls(env)
     # A planner that optimises each sample on its own (GPMP: one factor graph per sample) is timed on
     # `bench_samples` samples and scaled to `samples`; the table says so.
     timed = min(samples, int(getattr(planner, "bench_samples", samples)))
     s, g = queries.load(env, "val", 1)
-    out, missing = {}, None
+    out, missing, untrained = {}, None, {}
+
+    def stand_in(N: int):
+        train_N = N if cls.model_per_N else int(getattr(cls, "default_N", None) or 64)
+        if train_N not in untrained:
+            path = untrained_checkpoint(cls, env, train_N, untrained_dir)
+            untrained[train_N] = cls(env, checkpoint=path, **({"N": train_N} if cls.model_per_N else {}))
+        return untrained[train_N]
+
     for guided, setting in ((False, "train"), (True, "extra")):
         for N in Ns:
             if not planner.supports(N):
                 continue
             pr = Problem(env, setting, s[0], g[0])
+            use = planner
             try:  # untimed: loads the model for this N and builds its caches
-                planner.plan(pr, 1, N, guided)
+                use.plan(pr, 1, N, guided)
             except UserError as exc:  # untrained; mpd-retrain holds one checkpoint per N, so it skips the others
-                missing = exc
-                continue
+                if untrained_dir is None or not hasattr(cls, "bench_model"):
+                    missing = exc
+                    continue
+                use = stand_in(N)
+                use.plan(pr, 1, N, guided)
             big = N >= 1024  # one timed run at large N (each takes seconds)
-            t = _median_time(lambda pr=pr, N=N, guided=guided: planner.plan(pr, timed, N, guided),
+            t = _median_time(lambda pr=pr, N=N, guided=guided, use=use: use.plan(pr, timed, N, guided),
                              1 if big else repeats, warmup=0 if big else 1)
             out[(guided, N)] = t * samples / timed
     if not out and missing is not None:
         raise missing  # nothing trained: the caller reports it and skips the method
     out["scaled_from"] = timed if timed < samples else None
+    out["untrained"] = bool(untrained)
     return out
 
 
@@ -190,18 +224,30 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
     Ns = (32, 64, 128, 256, 512, 1024, 2048)
     lines += ["", f"## Planning time, 100 samples, {envs_2d} (seconds)", "",
               "| method | setting | " + " | ".join(f"N={n}" for n in Ns) + " |", "|---|---|" + "---|" * len(Ns)]
-    curves = {}
-    for m in methods:
-        try:
-            pt = planning_times(m, envs_2d, Ns)
-        except UserError as exc:
-            say(f"[yellow]skip {m}:[/] {exc}")
-            continue
+    curves, any_untrained = {}, False
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="fsdbench-bench-") as tmp:
+        timings = {}
+        for m in methods:
+            try:
+                timings[m] = planning_times(m, envs_2d, Ns, untrained_dir=Path(tmp))
+            except UserError as exc:
+                say(f"[yellow]skip {m}:[/] {exc}")
+    for m, pt in timings.items():
         label = m if pt["scaled_from"] is None else f"{m} (timed on {pt['scaled_from']} samples, ×{100 // pt['scaled_from']})"
+        if pt["untrained"]:
+            label += " †"
+            any_untrained = True
         for guided in (False, True):
             row = [f"{pt[(guided, n)]:.3f}" if (guided, n) in pt else "--" for n in Ns]
             lines.append(f"| {label} | {'extra, guided' if guided else 'train, prior'} | " + " | ".join(row) + " |")
             curves[f"{m}{' guided' if guided else ''}"] = {n: pt[(guided, n)] for n in Ns if (guided, n) in pt}
+    if any_untrained:
+        lines += ["", "† No trained model of this method was in the workdir, so it was timed on a freshly "
+                  "initialised one of the same architecture (`untrained_checkpoint`): its sampler runs the same "
+                  "network evaluations and guidance steps whatever the weights, so the time is the trained "
+                  "model's."]
     lines += ["", "## Dataset throughput", "", "| env | generated | kept | trajectories/min per worker |",
               "|---|---|---|---|"]
     for env, r in dataset_throughput().items():

@@ -393,6 +393,7 @@ class MPDRetrainPlanner(MPDPlanner):
     supported_N = None
     default_N = 1024
     takes_model_tag = False  # its model directories are tagged by N
+    model_per_N = True
 
     def __init__(self, env, checkpoint=None, **options):
         super().__init__(env, checkpoint, **options)
