@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import platform
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -151,7 +152,7 @@ def planning_times(method: str, env_name: str, Ns, samples: int = 100, repeats: 
             use = planner
             try:  # untimed: loads the model for this N and builds its caches
                 use.plan(pr, 1, N, guided)
-            except UserError as exc:  # untrained; mpd-retrain holds one checkpoint per N, so it skips the others
+            except UserError as exc:  # no model for this N (mpd-retrain holds one checkpoint per N)
                 if untrained_dir is None or not hasattr(cls, "bench_model"):
                     missing = exc
                     continue
@@ -225,8 +226,6 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
     lines += ["", f"## Planning time, 100 samples, {envs_2d} (seconds)", "",
               "| method | setting | " + " | ".join(f"N={n}" for n in Ns) + " |", "|---|---|" + "---|" * len(Ns)]
     curves, any_untrained = {}, False
-    import tempfile
-
     with tempfile.TemporaryDirectory(prefix="fsdbench-bench-") as tmp:
         timings = {}
         for m in methods:
