@@ -103,6 +103,12 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
     return {"step_ms": 1000 * t, "gflops": flops / t / 1e9, "params": sum(p.numel() for p in model.parameters())}
 
 
+def training_N(cls) -> int:
+    """The grid a learned planner trains at: 64, or its `default_N` (mpd-retrain exists to be
+    trained at its target N, 1024)."""
+    return int(getattr(cls, "default_N", None) or 64)
+
+
 def untrained_checkpoint(cls, env, N: int, directory: Path) -> Path:
     """A checkpoint of a freshly initialised model of `cls`'s architecture at training grid N.
 
@@ -138,7 +144,7 @@ def planning_times(method: str, env_name: str, Ns, samples: int = 100, repeats: 
     out, missing, untrained = {}, None, {}
 
     def stand_in(N: int):
-        train_N = N if cls.model_per_N else int(getattr(cls, "default_N", None) or 64)
+        train_N = N if cls.model_per_N else training_N(cls)
         if train_N not in untrained:
             path = untrained_checkpoint(cls, env, train_N, untrained_dir)
             untrained[train_N] = cls(env, checkpoint=path, **({"N": train_N} if cls.model_per_N else {}))
@@ -215,8 +221,7 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
         cls = get_planner_class(m)
         if not hasattr(cls, "bench_model"):
             continue
-        # mpd-retrain exists to be trained at its target N (1024), so that is the step worth timing
-        N = int(getattr(cls, "default_N", None) or 64)
+        N = training_N(cls)
         for env in (envs_2d, "spheres3d"):
             r = training_step(m, env, N=N, repeats=20 if N <= 64 else 3)
             say(f"train step {m} {env} N={N}: {r['step_ms']:.1f} ms, {r['gflops']:.1f} GFLOP/s")
