@@ -118,6 +118,21 @@ def _zero_end_analysis_cached(N: int, K: int, dtype: torch.dtype, device: torch.
     return A.to(dtype=dtype, device=device)
 
 
+@lru_cache(maxsize=128)
+def _zero_end_analysis_with_ends_cached(N: int, K: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    ends = torch.zeros(2, N, dtype=torch.float64)
+    ends[0, 0] = ends[1, -1] = 1.0
+    return torch.cat([_zero_end_analysis_cached(N, K, torch.float64, torch.device("cpu")), ends]).to(
+        dtype=dtype, device=device)
+
+
+def zero_end_analysis_with_ends_matrix(N: int, K: int, dtype: torch.dtype = torch.float32,
+                                       device: torch.device | str | None = None) -> torch.Tensor:
+    """[K+2, N] matrix: :func:`zero_end_analysis_matrix` with two rows that pick out u(0) and u(1),
+    the inputs of :func:`synthesis_with_line_matrix` (cached; do not modify)."""
+    return _zero_end_analysis_with_ends_cached(_check_n(N), _check_k(K), dtype, _dev(device))
+
+
 def zero_end_analysis_matrix(N: int, K: int, dtype: torch.dtype = torch.float32,
                              device: torch.device | str | None = None) -> torch.Tensor:
     """[K, N] matrix Z with Z u = dst_coeffs(u − line(u), K): the analysis of the zero-end projection
@@ -129,6 +144,19 @@ def synthesis_matrix(N: int, K: int, dtype: torch.dtype = torch.float32,
                      device: torch.device | str | None = None) -> torch.Tensor:
     """[N, K] matrix Sᵀ of :func:`dst_synth` (cached; do not modify)."""
     return _synthesis_matrix(_check_n(N), _check_k(K), dtype, _dev(device))
+
+
+@lru_cache(maxsize=128)
+def _synthesis_with_line_cached(N: int, K: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    tau = torch.arange(N, dtype=torch.float64) / (N - 1)
+    return torch.cat([_sine_full64(N, K).T, (1 - tau)[:, None], tau[:, None]], dim=1).to(dtype=dtype, device=device)
+
+
+def synthesis_with_line_matrix(N: int, K: int, dtype: torch.dtype = torch.float32,
+                               device: torch.device | str | None = None) -> torch.Tensor:
+    """[N, K+2] matrix [Sᵀ | 1−τ | τ]: applied to [b; u(0); u(1)] it gives dst_synth(b) plus the
+    endpoint line of u, so a spectral layer's synthesis and line are one GEMM (cached; do not modify)."""
+    return _synthesis_with_line_cached(_check_n(N), _check_k(K), dtype, _dev(device))
 
 
 def sine_matrix(

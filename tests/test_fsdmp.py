@@ -331,6 +331,29 @@ def test_guidance_cost_grid_is_independent_of_N():
         set(asdict(GuideConfig())) - set(GuideConfig.LATER_FIELDS)
     assert "grid" in keep(asdict(GuideConfig(grid=128)), GuideConfig.LATER_FIELDS)
 
+def test_collision_loss_adds_the_guidance_cost_of_low_noise_estimates():
+    """`collision_loss` adds weight × the training cost of x̂₀ for samples with t < tmax: nothing when
+    no sample qualifies (tmax = 0), a positive term when x̂₀ crosses an obstacle; without the cost it
+    refuses to train."""
+    env = get_env("simple2d")
+    q_s, q_g = torch.tensor([[-0.9, -0.9]]).repeat(8, 1), torch.tensor([[0.9, 0.9]]).repeat(8, 1)
+    b0 = torch.zeros(8, SMALL["modes"], 2)  # the straight diagonal, which crosses simple2d's discs
+    losses = {}
+    for tmax in (0.0, 1.0):
+        m = _model(collision_loss=10.0, collision_loss_tmax=tmax).train()
+        with pytest.raises(UserError, match="train_cost"):
+            m.loss(b0, q_s, q_g, generator=torch.Generator().manual_seed(0))
+        m.train_cost = TrajectoryCost(env, "train", m.cfg.collision_loss_margin)
+        torch.manual_seed(0)
+        plain = _model()
+        plain.load_state_dict(m.state_dict())
+        with torch.no_grad():
+            losses[tmax] = [float(model.loss(b0, q_s, q_g, generator=torch.Generator().manual_seed(0)))
+                            for model in (m, plain)]
+    assert losses[0.0][0] == pytest.approx(losses[0.0][1], abs=1e-7)
+    assert losses[1.0][0] > losses[1.0][1] + 1e-3
+
+
 def test_bad_model_settings():
     with pytest.raises(UserError):
         FSDConfig(alpha=0.5).prior()

@@ -22,7 +22,9 @@ from fsdbench.spectral import (
     sine_matrix,
     sine_to_orthonormal,
     synth_at,
+    synthesis_with_line_matrix,
     zero_end,
+    zero_end_analysis_with_ends_matrix,
 )
 
 F64 = torch.float64
@@ -73,6 +75,22 @@ def test_sine_matrix_cached_and_values():
     # Full square matrix: S S^T = ((N-1)/2) I.
     Sq = sine_matrix(10, 8, F64)
     assert torch.allclose(Sq @ Sq.T, 4.5 * torch.eye(8, dtype=F64), atol=1e-12)
+
+
+@pytest.mark.parametrize("N", [3, 50, 64])
+def test_folded_layer_matrices_give_coefficients_ends_and_line(N):
+    """The spectral layer's two GEMM matrices: [Z; e₀ᵀ; e_{N−1}ᵀ] u = [dst_coeffs(u − line); u(0); u(1)]
+    and [Sᵀ | 1−τ | τ] [b; u(0); u(1)] = dst_synth(b) + line(u)."""
+    K = min(6, N - 2)
+    tau = grid(N, F64)
+    u = torch.randn(N, 5, dtype=F64)
+    line = (1 - tau)[:, None] * u[:1] + tau[:, None] * u[-1:]
+    z = zero_end_analysis_with_ends_matrix(N, K, F64) @ u
+    torch.testing.assert_close(z[:K], dst_coeffs(u - line, K), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(z[K:], u[[0, -1]], rtol=0, atol=0)
+    b = torch.randn(K, 5, dtype=F64)
+    out = synthesis_with_line_matrix(N, K, F64) @ torch.cat([b, u[[0, -1]]])
+    torch.testing.assert_close(out, dst_synth(b, N) + line, rtol=1e-12, atol=1e-12)
 
 
 # ------------------------------------------------------------------------------ scipy reference

@@ -78,6 +78,15 @@ class FSDConfig:
     # 9k steps (results/RESULTS.md item 19).
     cond_fourier: int = 0
     cond_fourier_scale: float = 1.0
+    # collision term of the training loss: weight × the guidance cost (collision hinge with margin
+    # `collision_loss_margin`, a mean over waypoints) of the clean estimate x̂₀ on the training grid,
+    # for the samples whose t < `collision_loss_tmax` (at high noise x̂₀ is a blurred mean of routes
+    # and may rightly cross an obstacle). It teaches the network where the obstacles are directly,
+    # not only through the paths that avoid them. 0 = the paper's loss. Needs `model.train_cost`
+    # (set by the planner's training; not saved: sampling never uses it).
+    collision_loss: float = 0.0
+    collision_loss_margin: float = 0.02
+    collision_loss_tmax: float = 0.3
 
     def __post_init__(self):
         if self.target not in TARGETS:
@@ -114,6 +123,7 @@ class FunctionSpaceDiffusion(nn.Module):
                                if k != "robot_radius"}
             self._robot_radius = float(obstacles["robot_radius"])
         self.dof, self.train_N = dof, train_N
+        self.train_cost = None  # TrajectoryCost of the training setting, for `collision_loss`
         self.prior = self.cfg.prior()
         K = self.cfg.modes
         if K > train_N - 2:
@@ -219,6 +229,18 @@ class FunctionSpaceDiffusion(nn.Module):
         a_k = self.prior.alpha_k(cosine_alpha_bar(t))[..., None]
         b_t = a_k.sqrt() * b0 + (1 - a_k).sqrt() * xi
         x0_hat, xi_hat = self.predict(b_t, t, q_s, q_g, self.train_N)
+        if self.cfg.collision_loss:
+            return self._target_loss(b0, xi, a_k, x0_hat, xi_hat) + self._collision_loss(x0_hat, q_s, q_g, t)
+        return self._target_loss(b0, xi, a_k, x0_hat, xi_hat)
+
+    def _collision_loss(self, x0_hat, q_s, q_g, t):
+        if self.train_cost is None:
+            raise UserError("collision_loss needs the training cost (model.train_cost); train through the planner")
+        low = t < self.cfg.collision_loss_tmax  # only these samples are costed (the Panda's needs kinematics)
+        cost = self.train_cost(self.to_trajectory(x0_hat[low], q_s[low], q_g[low], self.train_N))
+        return self.cfg.collision_loss * cost.sum() / len(t)
+
+    def _target_loss(self, b0, xi, a_k, x0_hat, xi_hat):
         if self.cfg.target == "x0":
             return ((x0_hat - b0) ** 2).mean()
         if self.cfg.target == "v":

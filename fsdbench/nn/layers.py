@@ -51,13 +51,14 @@ class DSTSpectralConv(nn.Module):
         """u [N, B, c] → [N, B, c]."""
         N, B, c = u.shape
         K = min(self.modes, N - 2)  # modes above N−2 alias on an N-point grid
-        flat = u.reshape(N, B * c)
-        b = (spectral.zero_end_analysis_matrix(N, K, u.dtype, u.device) @ flat).view(K, B, c)
-        b = torch.bmm(b, self.weight[:K]).view(K, B * c)  # per-mode c×c mixing
-        t = tau.to(u.dtype)[:, None]
-        ends = torch.cat([1 - t, t], dim=1)  # [N, 2]: the endpoint line as a matrix
-        line = ends @ flat[[0, N - 1]]
-        return torch.addmm(line, spectral.synthesis_matrix(N, K, u.dtype, u.device), b).view(N, B, c)
+        # [b; u(0); u(1)] = [Z; e₀ᵀ; e_{N−1}ᵀ] u, then Sᵀ R b + line(u) = [Sᵀ | 1−τ | τ] [R b; u(0); u(1)]:
+        # one GEMM each way. (A separate rank-2 product for the line cost as much as the synthesis,
+        # and slicing u's end rows made autograd write full-size zero gradients.)
+        coeffs, ends = (spectral.zero_end_analysis_with_ends_matrix(N, K, u.dtype, u.device)
+                        @ u.reshape(N, B * c)).split([K, 2])
+        mixed = torch.bmm(coeffs.view(K, B, c), self.weight[:K]).view(K, B * c)  # per-mode c×c mixing
+        synth = spectral.synthesis_with_line_matrix(N, K, u.dtype, u.device)
+        return (synth @ torch.cat([mixed, ends])).view(N, B, c)
 
 
 class FFTSpectralConv(nn.Module):

@@ -171,6 +171,10 @@ class FSDMPPlanner(LearnedPlanner):
         scale = FunctionSpaceDiffusion.fit_scale(b_raw, prior)
         torch.manual_seed(tcfg.seed)  # the initial weights depend on the seed only
         model = cls.new_model(env, cfg, N, scale.tolist())
+        if cfg.collision_loss:
+            from fsdbench.diffusion.guidance import TrajectoryCost
+
+            model.train_cost = TrajectoryCost(env, "train", cfg.collision_loss_margin)
         full = {"b0": b_raw / scale, "q_s": q_s, "q_g": q_g}
         train_data, val_data = split_train_val(full, data.context, tcfg.seed)
         default_reverse, default_segments = cls.augmentation.get(env.robot_name, (False, 0))
