@@ -331,6 +331,7 @@ def test_guidance_cost_grid_is_independent_of_N():
         set(asdict(GuideConfig())) - set(GuideConfig.LATER_FIELDS)
     assert "grid" in keep(asdict(GuideConfig(grid=128)), GuideConfig.LATER_FIELDS)
 
+
 def test_collision_loss_adds_the_guidance_cost_of_low_noise_estimates():
     """`collision_loss` adds weight × the training cost of x̂₀ for samples with t < tmax: nothing when
     no sample qualifies (tmax = 0), a positive term when x̂₀ crosses an obstacle; without the cost it
@@ -344,7 +345,6 @@ def test_collision_loss_adds_the_guidance_cost_of_low_noise_estimates():
         with pytest.raises(UserError, match="train_cost"):
             m.loss(b0, q_s, q_g, generator=torch.Generator().manual_seed(0))
         m.train_cost = TrajectoryCost(env, "train", m.cfg.collision_loss_margin)
-        torch.manual_seed(0)
         plain = _model()
         plain.load_state_dict(m.state_dict())
         with torch.no_grad():

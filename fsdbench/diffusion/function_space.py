@@ -83,7 +83,10 @@ class FSDConfig:
     # for the samples whose t < `collision_loss_tmax` (at high noise x̂₀ is a blurred mean of routes
     # and may rightly cross an obstacle). It teaches the network where the obstacles are directly,
     # not only through the paths that avoid them. 0 = the paper's loss. Needs `model.train_cost`
-    # (set by the planner's training; not saved: sampling never uses it).
+    # (set by the planner's training; not saved: sampling never uses it). simple2d, Table I recipe,
+    # val queries 20 x 20 at 3k / 6k / 9k steps: weight 1 / 10 / 100 gave 76 / 83 / 82, 84 / 87 / 85,
+    # 66 / 85 / 85 % against 40 / 63 / 63 % without; margin 0.04 (weight 10) 82 / 87 / 88 %
+    # (results/RESULTS.md item 26). Off by default so that FSD-MP stays the paper's method.
     collision_loss: float = 0.0
     collision_loss_margin: float = 0.02
     collision_loss_tmax: float = 0.3

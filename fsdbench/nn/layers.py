@@ -38,7 +38,9 @@ class DSTSpectralConv(nn.Module):
 
     Features with nonzero endpoints are zero-end projected before S and the line is added back
     after S⁻¹ (paper §IV-C), so the layer is defined for any function and any N. The projection is
-    folded into the analysis matrix (`spectral.zero_end_analysis_matrix`).
+    folded into the analysis matrix and the line into the synthesis matrix
+    (`spectral.zero_end_analysis_with_ends_matrix`, `spectral.synthesis_with_line_matrix`), both on
+    the uniform grid τ_j = j/(N−1) that every caller passes as `tau`.
     """
 
     def __init__(self, channels: int, modes: int):
