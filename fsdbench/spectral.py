@@ -112,7 +112,7 @@ def _synthesis_matrix(N: int, K: int, dtype: torch.dtype, device: torch.device) 
 @lru_cache(maxsize=128)
 def _zero_end_analysis_cached(N: int, K: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     A = _sine_full64(N, K) * (2.0 / (N - 1))
-    tau = torch.arange(N, dtype=torch.float64) / (N - 1)
+    tau = grid(N, torch.float64)
     A[:, 0] -= A @ (1 - tau)  # column 0 of A is 0, so this is exactly −A(1−τ)
     A[:, -1] -= A @ tau
     return A.to(dtype=dtype, device=device)
@@ -128,27 +128,15 @@ def _zero_end_analysis_with_ends_cached(N: int, K: int, dtype: torch.dtype, devi
 
 def zero_end_analysis_with_ends_matrix(N: int, K: int, dtype: torch.dtype = torch.float32,
                                        device: torch.device | str | None = None) -> torch.Tensor:
-    """[K+2, N] matrix: :func:`zero_end_analysis_matrix` with two rows that pick out u(0) and u(1),
-    the inputs of :func:`synthesis_with_line_matrix` (cached; do not modify)."""
+    """[K+2, N] matrix [Z; e₀ᵀ; e_{N−1}ᵀ]: Z u = dst_coeffs(u − line(u), K) (the analysis of the zero-end
+    projection folded into one matrix), then two rows that pick out u(0) and u(1), the inputs of
+    :func:`synthesis_with_line_matrix` (cached; do not modify)."""
     return _zero_end_analysis_with_ends_cached(_check_n(N), _check_k(K), dtype, _dev(device))
-
-
-def zero_end_analysis_matrix(N: int, K: int, dtype: torch.dtype = torch.float32,
-                             device: torch.device | str | None = None) -> torch.Tensor:
-    """[K, N] matrix Z with Z u = dst_coeffs(u − line(u), K): the analysis of the zero-end projection
-    folded into one matrix, so a spectral layer is a single GEMM (cached; do not modify)."""
-    return _zero_end_analysis_cached(_check_n(N), _check_k(K), dtype, _dev(device))
-
-
-def synthesis_matrix(N: int, K: int, dtype: torch.dtype = torch.float32,
-                     device: torch.device | str | None = None) -> torch.Tensor:
-    """[N, K] matrix Sᵀ of :func:`dst_synth` (cached; do not modify)."""
-    return _synthesis_matrix(_check_n(N), _check_k(K), dtype, _dev(device))
 
 
 @lru_cache(maxsize=128)
 def _synthesis_with_line_cached(N: int, K: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    tau = torch.arange(N, dtype=torch.float64) / (N - 1)
+    tau = grid(N, torch.float64)
     return torch.cat([_sine_full64(N, K).T, (1 - tau)[:, None], tau[:, None]], dim=1).to(dtype=dtype, device=device)
 
 

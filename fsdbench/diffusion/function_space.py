@@ -232,9 +232,10 @@ class FunctionSpaceDiffusion(nn.Module):
         a_k = self.prior.alpha_k(cosine_alpha_bar(t))[..., None]
         b_t = a_k.sqrt() * b0 + (1 - a_k).sqrt() * xi
         x0_hat, xi_hat = self.predict(b_t, t, q_s, q_g, self.train_N)
+        loss = self._target_loss(b0, xi, a_k, x0_hat, xi_hat)
         if self.cfg.collision_loss:
-            return self._target_loss(b0, xi, a_k, x0_hat, xi_hat) + self._collision_loss(x0_hat, q_s, q_g, t)
-        return self._target_loss(b0, xi, a_k, x0_hat, xi_hat)
+            loss = loss + self._collision_loss(x0_hat, q_s, q_g, t)
+        return loss
 
     def _collision_loss(self, x0_hat, q_s, q_g, t):
         if self.train_cost is None:
