@@ -354,6 +354,26 @@ def test_collision_loss_adds_the_guidance_cost_of_low_noise_estimates():
     assert losses[1.0][0] > losses[1.0][1] + 1e-3
 
 
+def test_rollout_inputs_replace_only_the_low_noise_samples():
+    """`collision_loss_rollout` rebuilds the inputs of samples with t < tmax from the model's own
+    estimate: with no such sample the loss is the plain one, with all of them it differs; it
+    refuses targets other than x0."""
+    torch.manual_seed(0)
+    b0, q = torch.randn(8, SMALL["modes"], 2) * 0.3, torch.rand(8, 2) * 2 - 1
+    losses = {}
+    for tmax in (0.0, 1.0):
+        m = _model(collision_loss_rollout=0.2, collision_loss_tmax=tmax)
+        plain = _model()
+        plain.load_state_dict(m.state_dict())
+        with torch.no_grad():
+            losses[tmax] = [float(model.loss(b0, q, -q, generator=torch.Generator().manual_seed(0)))
+                            for model in (m, plain)]
+    assert losses[0.0][0] == pytest.approx(losses[0.0][1], abs=1e-7)
+    assert abs(losses[1.0][0] - losses[1.0][1]) > 1e-4
+    with pytest.raises(UserError, match="target x0"):
+        FSDConfig(collision_loss_rollout=0.2, target="eps")
+
+
 def test_bad_model_settings():
     with pytest.raises(UserError):
         FSDConfig(alpha=0.5).prior()

@@ -90,12 +90,22 @@ class FSDConfig:
     collision_loss: float = 0.0
     collision_loss_margin: float = 0.02
     collision_loss_tmax: float = 0.3
+    # exposure bias: in sampling, the input at low t is the model's own earlier estimate re-noised
+    # (η = 1), which may cut through an obstacle, where training only ever shows data paths noised.
+    # With a span d > 0, each sample with t < `collision_loss_tmax` gets that input instead:
+    # x̂₀' = model(b_{t'}) at t' = t + U(0, d) (no gradient), then b_t = √α(t) x̂₀' + √(1−α(t)) ξ.
+    # Its targets stay the data path (x₀ loss) and a collision-free x̂₀ (the collision term).
+    # One extra forward pass on that part of the batch. 0 = off. Target `x0` only.
+    collision_loss_rollout: float = 0.0
 
     def __post_init__(self):
         if self.target not in TARGETS:
             raise UserError(f"unknown target '{self.target}'; valid: {', '.join(TARGETS)}")
         if self.basis not in ("dst", "fft"):
             raise UserError(f"unknown basis '{self.basis}'; valid: dst, fft")
+        if self.collision_loss_rollout and self.target != "x0":
+            raise UserError(f"collision_loss_rollout needs target x0 (got '{self.target}'): the rollout "
+                            "input has a data target x₀ but no consistent noise target")
 
     def prior(self) -> spectral.SpectralPrior:
         return spectral.SpectralPrior(K=self.modes, kappa=self.kappa, alpha=self.alpha, drift=self.drift,
@@ -231,11 +241,30 @@ class FunctionSpaceDiffusion(nn.Module):
         xi = self.prior.sample_xi_coeffs(b0.shape, generator=generator)
         a_k = self.prior.alpha_k(cosine_alpha_bar(t))[..., None]
         b_t = a_k.sqrt() * b0 + (1 - a_k).sqrt() * xi
+        if self.cfg.collision_loss_rollout:
+            b_t = self._rollout_inputs(b0, b_t, xi, a_k, t, q_s, q_g, generator)
         x0_hat, xi_hat = self.predict(b_t, t, q_s, q_g, self.train_N)
         loss = self._target_loss(b0, xi, a_k, x0_hat, xi_hat)
         if self.cfg.collision_loss:
             loss = loss + self._collision_loss(x0_hat, q_s, q_g, t)
         return loss
+
+    def _rollout_inputs(self, b0, b_t, xi, a_k, t, q_s, q_g, generator):
+        """b_t with its low-noise samples rebuilt from the model's own estimate one sampler step
+        earlier (see `collision_loss_rollout`), as the η = 1 sampler builds them."""
+        low = t < self.cfg.collision_loss_tmax
+        if not low.any():
+            return b_t
+        n = int(low.sum())
+        t_prev = (t[low] + self.cfg.collision_loss_rollout * torch.rand(n, generator=generator)).clamp(max=1.0)
+        a_prev = self.prior.alpha_k(cosine_alpha_bar(t_prev))[..., None]
+        xi_prev = self.prior.sample_xi_coeffs((n, *b0.shape[1:]), generator=generator)
+        with torch.no_grad():
+            x0_prev, _ = self.predict(a_prev.sqrt() * b0[low] + (1 - a_prev).sqrt() * xi_prev, t_prev,
+                                      q_s[low], q_g[low], self.train_N)
+        b_t = b_t.clone()
+        b_t[low] = a_k[low].sqrt() * x0_prev + (1 - a_k[low]).sqrt() * xi[low]
+        return b_t
 
     def _collision_loss(self, x0_hat, q_s, q_g, t):
         if self.train_cost is None:
