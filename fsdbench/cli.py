@@ -476,6 +476,20 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
 
 
 @app.command()
+def merge(into: Path = typer.Option(Path("results/per_query.csv"), "--into", help="consolidated per-query CSV"),
+          store: Path = typer.Option(None, "--store", help="results store (default <workdir>/store)"),
+          workdir: Path = WorkdirOpt):
+    """Merge a results store into a per-query CSV: each (env, setting, method, N) cell of the store
+    replaces that cell's rows there; the other cells stay."""
+    _set_workdir(workdir)
+    st = _store(store)
+    if not st.root.is_dir():
+        raise UserError(f"no results store at {st.root}")
+    replaced, total = st.merge_into(into)
+    _console().print(f"merged {st.root} into {into}: {replaced} rows replaced, {total} rows")
+
+
+@app.command()
 def table(which: str = typer.Option("all", "--which",
                                     help="benchmark | ablation | all | compare (one line per Table I cell, "
                                          "next to the paper's, Markdown)"),

@@ -122,6 +122,29 @@ def test_shards_merge_to_unsharded(workdir, tmp_path):
     assert t1 == t2
 
 
+def _row(method, N, query, valid):
+    return dict(env="simple2d", setting="train", method=method, N=N, query=query, valid=valid, success=1.0)
+
+
+def test_merge_into_replaces_whole_cells_and_keeps_the_others(tmp_path):
+    """`fsdbench merge`: a cell (env, setting, method, N) of the store replaces all of that cell's
+    rows in the CSV, even the queries the store lacks; other cells stay as they were."""
+    csv = tmp_path / "per_query.csv"
+    pd.DataFrame([_row("a", 64, q, 0.1) for q in range(3)] + [_row("a", 1024, 0, 0.2), _row("b", 64, 0, 0.3)]
+                 ).to_csv(csv, index=False)
+    store = ResultStore(tmp_path / "s")
+    for q in range(2):
+        store.write(_row("a", 64, q, 0.9))
+    store.write(_row("c", 64, 0, 0.5))
+    assert store.merge_into(csv) == (3, 5)
+    df = pd.read_csv(csv).set_index(["method", "N", "query"]).valid
+    assert df.to_dict() == {("a", 64, 0): 0.9, ("a", 64, 1): 0.9, ("a", 1024, 0): 0.2,
+                            ("b", 64, 0): 0.3, ("c", 64, 0): 0.5}
+    assert store.merge_into(csv) == (3, 5)  # idempotent
+    with pytest.raises(UserError, match="empty"):
+        ResultStore(tmp_path / "empty").merge_into(csv)
+
+
 def test_eval_uses_the_one_checker(workdir, tmp_path):
     """A query whose straight line `fsdbench check` calls invalid is counted invalid by eval."""
     env = get_env("simple2d")

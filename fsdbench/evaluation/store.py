@@ -15,6 +15,7 @@ import json
 from pathlib import Path
 
 from fsdbench.data.storage import atomic_write_bytes
+from fsdbench.errors import UserError
 
 
 class ResultStore:
@@ -65,3 +66,24 @@ class ResultStore:
             df = df.sort_values(["env", "setting", "method", "N", "query"])
         atomic_write_bytes(path, df.to_csv(index=False).encode())
         return len(df)
+
+    CELL = ("env", "setting", "method", "N")
+
+    def merge_into(self, path: Path) -> tuple[int, int]:
+        """Merge this store into a consolidated CSV such as results/per_query.csv: each (env,
+        setting, method, N) cell the store holds replaces that cell's rows in the CSV (a retrained
+        model's cell is never a mix of old and new rows); other cells are kept. Returns (rows
+        replaced, rows now in the CSV)."""
+        import pandas as pd
+
+        new = self.rows()
+        if not len(new):
+            raise UserError(f"the results store {self.root} is empty; run `fsdbench eval` first")
+        old = pd.read_csv(path) if path.is_file() else new.iloc[:0]
+        cells = pd.MultiIndex.from_frame(new[list(self.CELL)]).unique()
+        stale = pd.MultiIndex.from_frame(old[list(self.CELL)]).isin(cells)
+        merged = pd.concat([old[~stale], new], ignore_index=True)
+        merged = merged[list(old.columns) + [c for c in merged.columns if c not in old.columns]]
+        merged = merged.sort_values(["env", "setting", "method", "N", "query"])
+        atomic_write_bytes(path, merged.to_csv(index=False).encode())
+        return int(stale.sum()), len(merged)
