@@ -483,9 +483,7 @@ def merge(into: Path = typer.Option(Path("results/per_query.csv"), "--into", hel
     replaces that cell's rows there; the other cells stay."""
     _set_workdir(workdir)
     st = _store(store)
-    if not st.root.is_dir():
-        raise UserError(f"no results store at {st.root}")
-    replaced, total = st.merge_into(into)
+    replaced, total = st.merge_into(into)  # a missing or empty store is a UserError there
     _console().print(f"merged {st.root} into {into}: {replaced} rows replaced, {total} rows")
 
 

@@ -6,7 +6,8 @@ from the same checkpoint (a retrained model's rows are redone, never mixed with 
 interrupted run loses only the query in flight; concurrent runs never write the same temporary
 file, and a row written twice has the same content. Shards of one evaluation write disjoint rows,
 so copying their stores together gives the store of one unsharded run. `rows()` reads everything
-into a pandas DataFrame; `consolidate()` writes it as one CSV (atomically).
+into a pandas DataFrame; `consolidate()` writes it as one CSV (atomically), and `merge_into()`
+puts its cells into an existing one such as results/per_query.csv.
 """
 
 from __future__ import annotations
@@ -19,6 +20,9 @@ from fsdbench.errors import UserError
 
 
 class ResultStore:
+    CELL = ("env", "setting", "method", "N")  # one (planner, resolution) entry of a table
+    ROW_KEY = (*CELL, "query")
+
     def __init__(self, root: Path):
         self.root = Path(root)
         self.unchecked_settings: set[str] = set()  # cells (folders) kept without a settings check
@@ -63,11 +67,9 @@ class ResultStore:
     def consolidate(self, path: Path) -> int:
         df = self.rows()
         if len(df):
-            df = df.sort_values(["env", "setting", "method", "N", "query"])
+            df = df.sort_values(list(self.ROW_KEY))
         atomic_write_bytes(path, df.to_csv(index=False).encode())
         return len(df)
-
-    CELL = ("env", "setting", "method", "N")
 
     def merge_into(self, path: Path) -> tuple[int, int]:
         """Merge this store into a consolidated CSV such as results/per_query.csv: each (env,
@@ -84,6 +86,6 @@ class ResultStore:
         stale = pd.MultiIndex.from_frame(old[list(self.CELL)]).isin(cells)
         merged = pd.concat([old[~stale], new], ignore_index=True)
         merged = merged[list(old.columns) + [c for c in merged.columns if c not in old.columns]]
-        merged = merged.sort_values(["env", "setting", "method", "N", "query"])
+        merged = merged.sort_values(list(self.ROW_KEY))
         atomic_write_bytes(path, merged.to_csv(index=False).encode())
         return int(stale.sum()), len(merged)
