@@ -618,7 +618,7 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
                                 + ("--set ... " if tag else "") + "--eval-every K` first")
         if logs:
             name = f"learning_curve_{'_vs_'.join(methods)}_{env}.png".replace(MODEL_TAG_SEP, "_")
-            plots.learning_curve_figure(logs).savefig(out / name, dpi=110)
+            plots.learning_curve_figure(logs).savefig(out / name, dpi=110, bbox_inches="tight")
             console.print(f"wrote {out / name}")
 
 

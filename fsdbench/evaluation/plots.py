@@ -153,24 +153,26 @@ def learning_curve_figure(logs: dict[str, list[dict]]):
     """Validation valid rate at N=64 and N=1024 (and the validation loss) against training time."""
     plt = _mpl()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5))
-    for name, recs in logs.items():
+    for j, (name, recs) in enumerate(logs.items()):
+        color = f"C{j % 10}"  # one colour per model in both panels, so one legend serves both
         # a model tied to its training grid (mpd, mpd-retrain) logs its own N only
         keys = sorted({k for r in recs for k in r if k.startswith("val_valid_N")}, key=lambda k: int(k[11:]))
         styles = ("o-", "s--", "^:", "v-.")
         for i, key in enumerate(keys):  # styles repeat rather than drop a fifth resolution
             pts = [r for r in recs if key in r]
             a1.plot([r["train_seconds"] / 60 for r in pts], [100 * r[key] for r in pts], styles[i % len(styles)],
-                    label=f"{name} N={key[11:]}")
+                    color=color, label=f"{name} N={key[11:]}")
         vl = [r for r in recs if r.get("val_loss") is not None]
         if vl:
-            a2.plot([r["train_seconds"] / 60 for r in vl], [r["val_loss"] for r in vl], label=name)
+            a2.plot([r["train_seconds"] / 60 for r in vl], [r["val_loss"] for r in vl], color=color)
     a1.set_xlabel("training time (min)")
     a1.set_ylabel("valid rate on validation queries (%)")
     a1.set_ylim(0, 100)
-    a1.legend(fontsize=7)
     a2.set_xlabel("training time (min)")
     a2.set_ylabel("validation loss (each method's own target)")
     a2.set_yscale("log")
-    a2.legend(fontsize=7)
     fig.tight_layout()
+    # below the panels: probe names (`fsdmp@set-...`) are long enough to cover the curves inside them
+    fig.legend(*a1.get_legend_handles_labels(), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0),
+               ncol=2, frameon=False)
     return fig
