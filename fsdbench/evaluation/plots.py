@@ -164,7 +164,9 @@ def learning_curve_figure(logs: dict[str, list[dict]]):
                     color=color, label=f"{name} N={key[11:]}")
         vl = [r for r in recs if r.get("val_loss") is not None]
         if vl:
-            a2.plot([r["train_seconds"] / 60 for r in vl], [r["val_loss"] for r in vl], color=color)
+            # labelled here only for a model with no valid-rate curve (trained without --eval-every)
+            a2.plot([r["train_seconds"] / 60 for r in vl], [r["val_loss"] for r in vl], color=color,
+                    label=None if keys else name)
     a1.set_xlabel("training time (min)")
     a1.set_ylabel("valid rate on validation queries (%)")
     a1.set_ylim(0, 100)
@@ -173,6 +175,7 @@ def learning_curve_figure(logs: dict[str, list[dict]]):
     a2.set_yscale("log")
     fig.tight_layout()
     # below the panels: probe names (`fsdmp@set-...`) are long enough to cover the curves inside them
-    fig.legend(*a1.get_legend_handles_labels(), fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0),
-               ncol=2, frameon=False)
+    handles, labels = (x1 + x2 for x1, x2 in zip(a1.get_legend_handles_labels(), a2.get_legend_handles_labels(),
+                                               strict=True))
+    fig.legend(handles, labels, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2, frameon=False)
     return fig
