@@ -175,7 +175,7 @@ def learning_curve_figure(logs: dict[str, list[dict]]):
     a2.set_yscale("log")
     fig.tight_layout()
     # below the panels: probe names (`fsdmp@set-...`) are long enough to cover the curves inside them
-    handles, labels = (x1 + x2 for x1, x2 in zip(a1.get_legend_handles_labels(), a2.get_legend_handles_labels(),
-                                               strict=True))
-    fig.legend(handles, labels, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2, frameon=False)
+    h1, l1 = a1.get_legend_handles_labels()
+    h2, l2 = a2.get_legend_handles_labels()
+    fig.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2, frameon=False)
     return fig
