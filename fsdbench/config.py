@@ -70,8 +70,13 @@ def parse_settings(pairs: list[str], *config_classes: type, exclude: tuple[str, 
     return out
 
 
+#: settings of how a run executes, not of what it trains (torch.compile or eager): they name no probe
+RUNTIME_SETTINGS = ("compile",)
+
+
 def settings_tag(pairs: list[str]) -> str:
     """A model-directory suffix naming the settings, e.g. `set-alpha0.75-weight_decay0.1`."""
+    pairs = [p for p in pairs if p.partition("=")[0].strip() not in RUNTIME_SETTINGS]
     parts = [p.replace("=", "").replace(",", "_").replace("/", "_").replace(" ", "") for p in sorted(pairs)]
     return "set-" + "-".join(parts) if parts else ""
 

@@ -49,6 +49,13 @@ __all__ = [
 SQRT2 = math.sqrt(2.0)
 
 
+def _constant(fn):
+    """Tell torch.compile that `fn`'s result is a constant of its (hashable) arguments: a compiled
+    model then embeds the cached matrix instead of tracing its construction into every call.
+    (On the plain getter, not the lru_cache wrapper, which torch.compile looks through.)"""
+    return torch.compiler.assume_constant_result(fn)
+
+
 # --------------------------------------------------------------------------------------------
 # Grid and cached sine matrices
 # --------------------------------------------------------------------------------------------
@@ -98,15 +105,25 @@ def _sine_matrix_cached(N: int, K: int, dtype: torch.dtype, device: torch.device
 
 
 @lru_cache(maxsize=128)
-def _analysis_matrix(N: int, K: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+def _analysis_matrix_cached(N: int, K: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     """[K, N] = (2/(N−1)) S over the full grid; the endpoint columns are exactly 0 (endpoints ignored)."""
     return (_sine_full64(N, K) * (2.0 / (N - 1))).to(dtype=dtype, device=device)
 
 
 @lru_cache(maxsize=128)
-def _synthesis_matrix(N: int, K: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+def _synthesis_matrix_cached(N: int, K: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     """[N, K] = Sᵀ over the full grid; the endpoint rows are exactly 0 (synthesised endpoints are 0)."""
     return _sine_full64(N, K).T.contiguous().to(dtype=dtype, device=device)
+
+
+@_constant
+def _analysis_matrix(N: int, K: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return _analysis_matrix_cached(N, K, dtype, device)
+
+
+@_constant
+def _synthesis_matrix(N: int, K: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    return _synthesis_matrix_cached(N, K, dtype, device)
 
 
 @lru_cache(maxsize=128)
@@ -126,6 +143,7 @@ def _zero_end_analysis_with_ends_cached(N: int, K: int, dtype: torch.dtype, devi
         dtype=dtype, device=device)
 
 
+@_constant
 def zero_end_analysis_with_ends_matrix(N: int, K: int, dtype: torch.dtype = torch.float32,
                                        device: torch.device | str | None = None) -> torch.Tensor:
     """[K+2, N] matrix [Z; e₀ᵀ; e_{N−1}ᵀ]: Z u = dst_coeffs(u − line(u), K) (the analysis of the zero-end
@@ -140,6 +158,7 @@ def _synthesis_with_line_cached(N: int, K: int, dtype: torch.dtype, device: torc
     return torch.cat([_sine_full64(N, K).T, (1 - tau)[:, None], tau[:, None]], dim=1).to(dtype=dtype, device=device)
 
 
+@_constant
 def synthesis_with_line_matrix(N: int, K: int, dtype: torch.dtype = torch.float32,
                                device: torch.device | str | None = None) -> torch.Tensor:
     """[N, K+2] matrix [Sᵀ | 1−τ | τ]: applied to [b; u(0); u(1)] it gives dst_synth(b) plus the
@@ -147,6 +166,7 @@ def synthesis_with_line_matrix(N: int, K: int, dtype: torch.dtype = torch.float3
     return _synthesis_with_line_cached(_check_n(N), _check_k(K), dtype, _dev(device))
 
 
+@_constant
 def sine_matrix(
     N: int, K: int, dtype: torch.dtype = torch.float32, device: torch.device | str | None = None
 ) -> torch.Tensor:

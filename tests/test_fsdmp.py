@@ -126,6 +126,9 @@ def test_training_lowers_val_loss_and_resume_is_exact(smoke_simple2d, tmp_path, 
     # the same command on other data (here the first 3 contexts) refuses to resume that checkpoint
     with pytest.raises(UserError, match="was trained on .*this run's data are .*3ctx"):
         cls.train("simple2d", profile="smoke", steps=40, progress=False, contexts=3, **SMALL)
+    # ... and so does the same command with another seed (a second seed needs its own workdir)
+    with pytest.raises(UserError, match="trained with seed 0, this run asks for seed 1"):
+        cls.train("simple2d", profile="smoke", steps=40, progress=False, seed=1, **SMALL)
 
 
 
@@ -149,6 +152,7 @@ def test_set_overrides_reach_a_tagged_probe_model(smoke_simple2d, tmp_path, monk
     shutil.copytree(home / "datasets", tmp_path / "datasets")
     monkeypatch.setenv("FSDBENCH_HOME", str(tmp_path))
     tag = settings_tag(pairs[:2])
+    assert settings_tag([*pairs[:2], "compile=false"]) == tag  # how steps run names no probe
     path = get_planner_class("fsdmp").train("simple2d", profile="smoke", steps=3, progress=False,
                                             train_overrides=train_over, tag=tag, alpha=0.75,
                                             **SMALL)
@@ -374,6 +378,50 @@ def test_rollout_inputs_replace_only_the_low_noise_samples():
         FSDConfig(collision_loss_rollout=0.2, target="eps")
 
 
+def test_compiled_training_step_matches_eager():
+    """`compile_training` (torch.compile, on by default outside the smoke profile) changes how a
+    training step's network evaluation runs, not what it computes: same loss and gradients as
+    eager to float32 round-off (loss 1e-5 relative; gradients 1e-4 relative plus 1e-5 of the largest
+    gradient), with the sine matrices embedded as constants."""
+    torch.manual_seed(0)
+    eager = _model().train()
+    compiled = _model().train()
+    compiled.load_state_dict(eager.state_dict())
+    compiled.compile_training()
+    b0, q = torch.randn(16, SMALL["modes"], 2) * 0.3, torch.rand(16, 2) * 2 - 1
+    for step in range(2):  # the second call runs the cached compiled graph
+        grads = []
+        for m in (eager, compiled):
+            m.zero_grad()
+            loss = m.loss(b0, q, -q, generator=torch.Generator().manual_seed(step))
+            loss.backward()
+            grads.append((float(loss.detach()), [p.grad.clone() for p in m.parameters()]))
+        (l_e, g_e), (l_c, g_c) = grads
+        assert l_c == pytest.approx(l_e, rel=1e-5)
+        scale = max(float(g.abs().max()) for g in g_e)  # some gradients are exactly 0 up to round-off
+        for a, b in zip(g_e, g_c, strict=True):
+            assert torch.allclose(a, b, rtol=1e-4, atol=1e-5 * scale)
+    with torch.no_grad():  # no-grad calls (validation, sampling) take the eager path
+        assert torch.equal(compiled.eval().predict(b0, torch.full((16,), 0.5), q, -q, 50)[0],
+                           eager.eval().predict(b0, torch.full((16,), 0.5), q, -q, 50)[0])
+
+
+def test_a_failed_compile_falls_back_to_eager_with_a_warning(monkeypatch):
+    """Where torch.compile cannot run (no C++ compiler), training goes on eager, saying so once."""
+    def broken(fn, **kw):
+        def call(*a, **k):
+            raise RuntimeError("no C++ compiler found")
+        return call
+
+    m = _model().train()
+    monkeypatch.setattr(torch, "compile", broken)
+    m.compile_training()
+    b0, q = torch.randn(4, SMALL["modes"], 2) * 0.3, torch.rand(4, 2) * 2 - 1
+    with pytest.warns(UserWarning, match="training continues eager.*no C\\+\\+ compiler"):
+        loss = m.loss(b0, q, -q, generator=torch.Generator().manual_seed(0))
+    assert m._compiled_predict is None and torch.isfinite(loss)
+
+
 def test_bad_model_settings():
     with pytest.raises(UserError):
         FSDConfig(alpha=0.5).prior()
@@ -401,7 +449,7 @@ def test_model_rebuilds_from_init_args():
 @pytest.mark.parametrize("basis", ["dst", "fft"])
 @pytest.mark.parametrize("N", [3, 50, 64])
 def test_operator_matches_the_layer_formula(basis, N):
-    """The fused grid-major SpectralOperator equals the paper's layer written out directly:
+    """The fused batch-major SpectralOperator equals the paper's layer written out directly:
     u ← σ(FiLM(W u + S⁻¹(R · S(u − line)) + line)) (DST) or σ(FiLM(W u + F⁻¹(R · F u))) (FFT)."""
     from fsdbench.nn.layers import endpoint_line
 

@@ -19,6 +19,7 @@ absolute trajectory x̃_t + line, which is what obstacles depend on) and τ, all
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass
 
 import torch
@@ -137,6 +138,7 @@ class FunctionSpaceDiffusion(nn.Module):
             self._robot_radius = float(obstacles["robot_radius"])
         self.dof, self.train_N = dof, train_N
         self.train_cost = None  # TrajectoryCost of the training setting, for `collision_loss`
+        self._compiled_predict = None  # set by `compile_training`
         self.prior = self.cfg.prior()
         K = self.cfg.modes
         if K > train_N - 2:
@@ -243,11 +245,37 @@ class FunctionSpaceDiffusion(nn.Module):
         b_t = a_k.sqrt() * b0 + (1 - a_k).sqrt() * xi
         if self.cfg.collision_loss_rollout:
             b_t = self._rollout_inputs(b0, b_t, xi, a_k, t, q_s, q_g, generator)
-        x0_hat, xi_hat = self.predict(b_t, t, q_s, q_g, self.train_N)
+        x0_hat, xi_hat = self._training_predict(b_t, t, q_s, q_g, self.train_N)
         loss = self._target_loss(b0, xi, a_k, x0_hat, xi_hat)
         if self.cfg.collision_loss:
             loss = loss + self._collision_loss(x0_hat, q_s, q_g, t)
         return loss
+
+    def compile_training(self) -> None:
+        """Run the network evaluation of training steps through torch.compile (inductor): the same
+        function with its pointwise ops fused and fewer, larger kernels (results/RESULTS.md item 31).
+        Only the gradient-taking call of `loss` uses it, at the fixed training batch and grid, so
+        it compiles once; validation, the rollout's no-grad evaluation and sampling stay eager.
+        Call it after any copy of the model (EMA)."""
+        self._compiled_predict = torch.compile(self.predict, dynamic=False)
+
+    @property
+    def training_compiled(self) -> bool:
+        """Whether training steps run compiled (false before `compile_training` or after a fallback)."""
+        return self._compiled_predict is not None
+
+    def _training_predict(self, b_t, t, q_s, q_g, N: int):
+        compiled = self._compiled_predict
+        if compiled is None or not (self.training and torch.is_grad_enabled()):
+            return self.predict(b_t, t, q_s, q_g, N)
+        try:
+            return compiled(b_t, t, q_s, q_g, N)
+        except Exception as err:  # no C++ compiler, an op inductor cannot lower: the eager call
+            # below gives the same function (and re-raises any error of the inputs themselves)
+            warnings.warn(f"torch.compile failed, training continues eager ({type(err).__name__}: "
+                          f"{str(err).splitlines()[0] if str(err) else ''})", stacklevel=2)
+            self._compiled_predict = None
+            return self.predict(b_t, t, q_s, q_g, N)
 
     def _rollout_inputs(self, b0, b_t, xi, a_k, t, q_s, q_g, generator):
         """b_t with its low-noise samples rebuilt from the model's own estimate one sampler step

@@ -43,6 +43,11 @@ class TrainConfig:
     val_every: int = 500
     eval_every: int = 0  # evaluation hook period (0 = off)
     seed: int = 0
+    # torch.compile the training-time network evaluation of models that offer it
+    # (`compile_training`; FSD-MP and its variants): the same function, faster steps
+    # (results/RESULTS.md item 31), for a one-off compile of ~10-20 s. Off in the smoke profile,
+    # whose whole run is shorter than the compile.
+    compile: bool = True
 
     @classmethod
     def for_profile(cls, profile: str, **overrides) -> TrainConfig:
@@ -50,7 +55,8 @@ class TrainConfig:
 
         check_profile(profile)
         base = {
-            "smoke": dict(steps=60, batch_size=32, checkpoint_every=30, val_every=30, warmup=10, ema_warmup=10),
+            "smoke": dict(steps=60, batch_size=32, checkpoint_every=30, val_every=30, warmup=10, ema_warmup=10,
+                          compile=False),
             "cpu": dict(steps=20_000),
             "paper": dict(steps=100_000),
         }[profile]
@@ -75,6 +81,12 @@ def make_optimizer(model, cfg: TrainConfig):
     params = list(model.parameters())
     fused = all(p.is_floating_point() for p in params)
     return torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=fused, foreach=not fused)
+
+
+def prepare_model(model, cfg: TrainConfig) -> None:
+    """The training-time set-up that `train` and `fsdbench bench` share; after the EMA copy."""
+    if cfg.compile and hasattr(model, "compile_training"):
+        model.compile_training()
 
 
 def train_step(model, opt, ema: EMA, batch: dict, generator, grad_clip: float, step: int) -> torch.Tensor:
@@ -121,6 +133,10 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
     log_path = run_dir / "log.jsonl"
     opt = make_optimizer(model, cfg)
     ema = EMA(model, cfg.ema_decay, cfg.ema_warmup)
+    prepare_model(model, cfg)
+    if console and getattr(model, "training_compiled", False):
+        console.print("training steps run through torch.compile: the first one compiles (10-60 s, once "
+                      "per process; `--set compile=false` runs eager)")
     step = 0
     wall = 0.0
     if ckpt_path.exists():
@@ -130,6 +146,10 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
                             f"{meta['dataset_id']}; remove it or use another --workdir")
         if ck.get("model_class") != class_path(model) or ck.get("init_args") != model.init_args:
             raise UserError(f"{ckpt_path} belongs to a different model configuration; "
+                            f"remove it or use another --workdir")
+        ck_seed = ck.get("train_config", {}).get("seed", cfg.seed)
+        if ck_seed != cfg.seed:  # resuming would splice two runs' noise streams into one model
+            raise UserError(f"{ckpt_path} was trained with seed {ck_seed}, this run asks for seed {cfg.seed}; "
                             f"remove it or use another --workdir")
         model.load_state_dict(ck["state_dict"])
         ema.load_state_dict(ck["ema_state_dict"])

@@ -73,14 +73,15 @@ def checker_throughput(env_name: str, repeats: int = 5) -> float:
     return n / _median_time(lambda: ch.config_flags(q), repeats)
 
 
-def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, repeats: int = 20) -> dict:
+def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, repeats: int = 20,
+                  compile: bool = True) -> dict:
     """Median wall time of one training step (the training loop's own: forward, backward, clipping,
-    AdamW, EMA) and achieved GFLOP/s."""
+    AdamW, EMA) and achieved GFLOP/s; `compile` as the training config's (the default: on)."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
     from fsdbench.diffusion.ema import EMA
-    from fsdbench.diffusion.training import TrainConfig, make_optimizer, train_step
+    from fsdbench.diffusion.training import TrainConfig, make_optimizer, prepare_model, train_step
     from fsdbench.registry import get_env, get_planner_class
 
     env = get_env(env_name)
@@ -88,7 +89,7 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
     if not hasattr(cls, "bench_model"):
         raise UserError(f"{method} has no benchmark model")
     model, batch_data = cls.bench_model(env, batch, N)
-    cfg = TrainConfig()
+    cfg = TrainConfig(compile=compile)
     opt = make_optimizer(model, cfg)
     ema = EMA(model, cfg.ema_decay, warmup=0)
     g = torch.Generator().manual_seed(0)
@@ -96,11 +97,13 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
     def step():
         train_step(model, opt, ema, batch_data, g, cfg.grad_clip, step=1)
 
-    with FlopCounterMode(display=False) as fc:
+    with FlopCounterMode(display=False) as fc:  # counted eager: compiled kernels hide their ops
         step()
     flops = fc.get_total_flops()
+    prepare_model(model, cfg)  # as the training loop runs it (torch.compile; its compile is a warm-up)
     t = _median_time(step, repeats, warmup=3)
-    return {"step_ms": 1000 * t, "gflops": flops / t / 1e9, "params": sum(p.numel() for p in model.parameters())}
+    return {"step_ms": 1000 * t, "gflops": flops / t / 1e9, "params": sum(p.numel() for p in model.parameters()),
+            "compiled": bool(getattr(model, "training_compiled", False))}
 
 
 def training_N(cls) -> int:
@@ -214,7 +217,10 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
         say(f"checker {env}: {r:,.0f} configs/s")
         lines.append(f"| {env} | {r:,.0f} |")
     lines += ["", "## Training step (batch 128, at the method's training N)", "",
-              "| method | env | N | params | step (ms) | GFLOP/s | % of GEMM peak |", "|---|---|---|---|---|---|---|"]
+              "As the training loop runs it (`TrainConfig.compile`: torch.compile where the model offers it); "
+              "`eager` is the same step uncompiled, for the methods that compile.", "",
+              "| method | env | N | params | compiled | step (ms) | GFLOP/s | % of GEMM peak | eager step (ms) |",
+              "|---|---|---|---|---|---|---|---|---|"]
     from fsdbench.registry import get_planner_class
 
     for m in methods:
@@ -223,10 +229,14 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
             continue
         N = training_N(cls)
         for env in (envs_2d, "spheres3d"):
-            r = training_step(m, env, N=N, repeats=20 if N <= 64 else 3)
-            say(f"train step {m} {env} N={N}: {r['step_ms']:.1f} ms, {r['gflops']:.1f} GFLOP/s")
-            lines.append(f"| {m} | {env} | {N} | {r['params']:,} | {r['step_ms']:.1f} | {r['gflops']:.1f} "
-                         f"| {100 * r['gflops'] / peak:.0f} |")
+            repeats = 20 if N <= 64 else 3
+            r = training_step(m, env, N=N, repeats=repeats)
+            eager = training_step(m, env, N=N, repeats=repeats, compile=False)["step_ms"] if r["compiled"] else None
+            say(f"train step {m} {env} N={N}: {r['step_ms']:.1f} ms, {r['gflops']:.1f} GFLOP/s"
+                + (f" (eager {eager:.1f} ms)" if eager else ""))
+            lines.append(f"| {m} | {env} | {N} | {r['params']:,} | {'yes' if r['compiled'] else 'no'} "
+                         f"| {r['step_ms']:.1f} | {r['gflops']:.1f} | {100 * r['gflops'] / peak:.0f} "
+                         f"| {'--' if eager is None else f'{eager:.1f}'} |")
     Ns = (32, 64, 128, 256, 512, 1024, 2048)
     lines += ["", f"## Planning time, 100 samples, {envs_2d} (seconds)", "",
               "| method | setting | " + " | ".join(f"N={n}" for n in Ns) + " |", "|---|---|" + "---|" * len(Ns)]

@@ -33,13 +33,12 @@ class SpectralOperator(nn.Module):
         # lift([x, τ]) without materialising the concatenation: the τ column enters as a rank-1 term
         w = self.lift.weight
         u = torch.addmm(self.lift.bias, x.reshape(B * N, -1), w[:, :-1].t()).view(B, N, -1)
-        u = u + tau.to(x.dtype)[None, :, None] * w[:, -1]
-        u = u.transpose(0, 1).contiguous()  # grid-major [N, B, c] inside (see fsdbench.nn.layers)
+        u = u + tau.to(x.dtype)[None, :, None] * w[:, -1]  # batch-major [B, N, c] throughout
         c = u.shape[-1]
         last = len(self.spectral) - 1
         for i, (spec, w, film) in enumerate(zip(self.spectral, self.pointwise, self.films, strict=True)):
-            gamma, delta = film.net(cond).chunk(2, dim=-1)  # FiLM, broadcast over the grid
-            v = torch.addmm(spec(u, tau).reshape(N * B, c), u.view(N * B, c), w.weight.t()).view(N, B, c)
+            gamma, delta = film.net(cond)[:, None, :].chunk(2, dim=-1)  # FiLM, broadcast over the grid
+            v = torch.addmm(spec(u, tau).reshape(B * N, c), u.view(B * N, c), w.weight.t()).view(B, N, c)
             v = torch.addcmul(delta + (1 + gamma) * w.bias, v, 1 + gamma)  # (v + bias)(1 + γ) + δ
             u = v if i == last else self.act(v)
-        return self.project(u).transpose(0, 1)
+        return self.project(u)

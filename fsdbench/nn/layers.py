@@ -29,9 +29,13 @@ def endpoint_line(u: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
     return (1 - t) * u[:, :1, :] + t * u[:, -1:, :]
 
 
-# The spectral layers below take features grid-major, u [N, B, c] (contiguous), so that u.view(N, B·c)
-# is a plain matrix: analysis, synthesis and the endpoint line are then single GEMMs with no copies
-# (SpectralOperator keeps this layout through all its layers).
+# The spectral layers below take features batch-major, u [B, N, c], the layout of the lift, the
+# pointwise layers and the projection, so the operator never transposes its features. The analysis
+# and synthesis are one sine matrix applied to every sample (a broadcast batched GEMM, B products of
+# (K+2) × N by N × c): measured faster here than one (K+2) × N by N × B·c GEMM on grid-major
+# features, 0.40 against 0.71 ms (analysis) and 0.27 against 0.95 ms (synthesis) at B = 128,
+# N = 64, c = 64 on 2 threads (results/RESULTS.md item 31): each sample's block stays in cache.
+# Only the per-mode mixing wants mode-major coefficients, a transposed copy of K·B·c numbers.
 
 class DSTSpectralConv(nn.Module):
     """S⁻¹(R · S(u − line)) + line with a real kernel R ∈ R^{K×c×c} on the first K sine modes.
@@ -50,17 +54,17 @@ class DSTSpectralConv(nn.Module):
         self.weight = nn.Parameter(scale * torch.randn(modes, channels, channels))
 
     def forward(self, u: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-        """u [N, B, c] → [N, B, c]."""
-        N, B, c = u.shape
+        """u [B, N, c] → [B, N, c]."""
+        B, N, c = u.shape
         K = min(self.modes, N - 2)  # modes above N−2 alias on an N-point grid
         # [b; u(0); u(1)] = [Z; e₀ᵀ; e_{N−1}ᵀ] u, then Sᵀ R b + line(u) = [Sᵀ | 1−τ | τ] [R b; u(0); u(1)]:
         # one GEMM each way. (A separate rank-2 product for the line cost as much as the synthesis,
         # and slicing u's end rows made autograd write full-size zero gradients.)
-        coeffs, ends = (spectral.zero_end_analysis_with_ends_matrix(N, K, u.dtype, u.device)
-                        @ u.reshape(N, B * c)).split([K, 2])
-        mixed = torch.bmm(coeffs.view(K, B, c), self.weight[:K]).view(K, B * c)  # per-mode c×c mixing
+        coeffs, ends = torch.matmul(spectral.zero_end_analysis_with_ends_matrix(N, K, u.dtype, u.device),
+                                    u).split([K, 2], dim=1)
+        mixed = torch.bmm(coeffs.transpose(0, 1), self.weight[:K])  # per-mode c×c mixing, [K, B, c]
         synth = spectral.synthesis_with_line_matrix(N, K, u.dtype, u.device)
-        return (synth @ torch.cat([mixed, ends])).view(N, B, c)
+        return torch.matmul(synth, torch.cat([mixed.transpose(0, 1), ends], dim=1))
 
 
 class FFTSpectralConv(nn.Module):
@@ -75,11 +79,11 @@ class FFTSpectralConv(nn.Module):
         self.weight = nn.Parameter(scale * torch.randn(modes, channels, channels, dtype=torch.cfloat))
 
     def forward(self, u: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-        """u [N, B, c] → [N, B, c]."""
-        N, B, c = u.shape
+        """u [B, N, c] → [B, N, c]."""
+        B, N, c = u.shape
         K = min(self.modes, N // 2 + 1)
-        f = torch.fft.rfft(u, dim=0, norm="forward")[:K]  # [K, B, c]
-        f = torch.bmm(f, self.weight[:K].to(f.dtype))
-        out = torch.zeros(N // 2 + 1, B, c, dtype=f.dtype)
-        out[:K] = f
-        return torch.fft.irfft(out, n=N, dim=0, norm="forward")
+        f = torch.fft.rfft(u, dim=1, norm="forward")[:, :K]  # [B, K, c]
+        f = torch.bmm(f.transpose(0, 1), self.weight[:K].to(f.dtype))  # [K, B, c]
+        out = torch.zeros(B, N // 2 + 1, c, dtype=f.dtype)
+        out[:, :K] = f.transpose(0, 1)
+        return torch.fft.irfft(out, n=N, dim=1, norm="forward")
