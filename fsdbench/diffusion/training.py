@@ -45,7 +45,7 @@ class TrainConfig:
     seed: int = 0
     # torch.compile the training-time network evaluation of models that offer it
     # (`compile_training`; FSD-MP and its variants): the same function, faster steps
-    # (results/RESULTS.md item 31), for a one-off compile of ~10-20 s. Off in the smoke profile,
+    # (results/RESULTS.md item 31), for a one-off compile of 10-60 s. Off in the smoke profile,
     # whose whole run is shorter than the compile.
     compile: bool = True
 
