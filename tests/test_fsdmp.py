@@ -502,6 +502,33 @@ def test_clearance_features_are_the_training_obstacles_distance():
         training_obstacles(get_env("spheres3d"))
 
 
+def test_kinematic_conditioning_is_the_link_frames_of_the_endpoints():
+    """cond_kinematics appends the Panda's link-frame positions at q_s and q_g (pytorch-kinematics)
+    to the conditioning vector, survives a rebuild from init_args, and is refused for the point mass."""
+    from fsdbench.geometry.robots import Panda
+
+    env = get_env("warehouse")
+    cfg = asdict(FSDConfig(**SMALL, cond_kinematics=True))
+    lo, hi = env.robot.q_lower.tolist(), env.robot.q_upper.tolist()
+    m = FunctionSpaceDiffusion(7, cfg, lo, hi, robot="panda")
+    again = FunctionSpaceDiffusion(**m.init_args)
+    again.load_state_dict(m.state_dict())
+    q_s, q_g = torch.zeros(2, 7), torch.full((2, 7), 0.3)
+    q_s[:, 3] = q_g[:, 3] = -1.5
+    cond = again.condition(q_s, q_g, torch.rand(2))
+    frames = Panda().frame_matrices(q_g.double())[..., :3, 3].flatten(-2)
+    start = 14 + frames.shape[-1]  # after the normalised q_s, q_g and q_s's frames
+    np.testing.assert_allclose(cond[:, start:start + frames.shape[-1]].numpy(), frames.numpy(), atol=1e-5)
+    b = torch.randn(2, SMALL["modes"], 7) * 0.1
+    t = torch.rand(2)
+    torch.testing.assert_close(again.predict(b, t, q_s, q_g, 64), m.predict(b, t, q_s, q_g, 64))
+    with pytest.raises(UserError, match="link frames"):
+        FunctionSpaceDiffusion(2, asdict(FSDConfig(**SMALL, cond_kinematics=True)), [-1, -1], [1, 1],
+                               robot="pointmass")
+    with pytest.raises(UserError, match="robot"):
+        FunctionSpaceDiffusion(7, cfg, lo, hi)
+
+
 def test_unet_ablation_has_a_comparable_parameter_count():
     """The paper's UNet ablation swaps the backbone at a comparable size (within 20 % here)."""
     n = {}

@@ -79,6 +79,14 @@ class FSDConfig:
     # 9k steps (results/RESULTS.md item 19).
     cond_fourier: int = 0
     cond_fourier_scale: float = 1.0
+    # the robot's link-frame positions at q_s and q_g (forward kinematics; metres, world frame)
+    # appended to the FiLM conditioning vector. Which route a Panda path takes depends on where the
+    # arm starts and ends in the workspace (which shelf, which side of a post), a function of the
+    # joint angles that a few hundred training contexts do not teach the conditioning MLP
+    # (results/RESULTS.md item 32). Needs a robot with frames (`robot` init argument); a fixed
+    # encoding (no gradient). Off = the paper's plain [q_s; q_g; emb(t)]: on warehouse it moved the
+    # validation valid rate by +1.0 / −2.2 points at 5k / 8k steps, inside the noise (item 33).
+    cond_kinematics: bool = False
     # collision term of the training loss: weight × the guidance cost (collision hinge with margin
     # `collision_loss_margin`, a mean over waypoints) of the clean estimate x̂₀ on the training grid,
     # for the samples whose t < `collision_loss_tmax` (at high noise x̂₀ is a blurred mean of routes
@@ -123,12 +131,16 @@ class FunctionSpaceDiffusion(nn.Module):
     """Network + spectral prior + normalisation. Rebuilds from `init_args` (saved in checkpoints)."""
 
     def __init__(self, dof: int, config: dict, q_lower: list[float], q_upper: list[float],
-                 scale: list[float] | None = None, train_N: int = 64, obstacles: dict | None = None):
+                 scale: list[float] | None = None, train_N: int = 64, obstacles: dict | None = None,
+                 robot: str | None = None):
         super().__init__()
         config = {**config, "clearance_scales": tuple(config.get("clearance_scales", ()))}
         self.init_args = dict(dof=dof, config=dict(config), q_lower=list(q_lower), q_upper=list(q_upper),
                               scale=None if scale is None else list(scale), train_N=train_N, obstacles=obstacles)
+        if robot is not None:  # only when given, so that earlier checkpoints' init_args still match
+            self.init_args["robot"] = robot
         self.cfg = FSDConfig(**config)
+        kin_dim = self._init_kinematics(robot, dof) if self.cfg.cond_kinematics else 0
         if self.cfg.clearance_scales:
             if obstacles is None:
                 raise UserError("clearance features need the training obstacles (and the robot radius)")
@@ -147,7 +159,7 @@ class FunctionSpaceDiffusion(nn.Module):
         self.register_buffer("q_hi", torch.tensor(q_upper, dtype=torch.float32))
         self.register_buffer("scale", torch.ones(dof) if scale is None else torch.tensor(scale, dtype=torch.float32))
         self.register_buffer("xi_std", self.prior.sine_variances().sqrt().float())  # [K]
-        cond_dim = 2 * dof + 2 * self.cfg.cond_fourier + self.cfg.time_embed
+        cond_dim = 2 * dof + 2 * self.cfg.cond_fourier + 2 * kin_dim + self.cfg.time_embed
         in_ch = 2 * dof * (1 + self.cfg.pos_features) + 2 * self.cfg.fourier_features + len(self.cfg.clearance_scales)
         g = torch.Generator().manual_seed(1234)
         self.register_buffer("fourier_B", self.cfg.fourier_scale * torch.randn(dof, self.cfg.fourier_features,
@@ -165,6 +177,24 @@ class FunctionSpaceDiffusion(nn.Module):
 
             self.net = SpectralOperator(in_ch, dof, cond_dim, width=self.cfg.width, layers=self.cfg.layers,
                                         modes=K, projection=self.cfg.projection, basis=self.cfg.basis)
+
+    def _init_kinematics(self, robot: str | None, dof: int) -> int:
+        """Set up the link-frame conditioning (`cond_kinematics`); returns its size per endpoint."""
+        from fsdbench.geometry.robots import make_robot
+
+        if robot is None:
+            raise UserError("cond_kinematics needs the robot's name (the `robot` init argument)")
+        self._robot = make_robot(robot)
+        if not hasattr(self._robot, "frame_matrices") or self._robot.dof != dof:
+            raise UserError(f"cond_kinematics needs a robot with link frames and {dof} joints; "
+                            f"'{robot}' has none: its configuration is already its workspace position")
+        return 3 * self._robot.frame_matrices(torch.zeros(1, dof)).shape[-3]
+
+    @torch.compiler.disable  # pytorch-kinematics stays eager inside a compiled training step
+    def frame_positions(self, q: torch.Tensor) -> torch.Tensor:
+        """Link-frame positions [..., 3F] of configurations q [..., dof] (no gradient)."""
+        with torch.no_grad():
+            return self._robot.frame_matrices(q.detach().float())[..., :3, 3].flatten(-2)
 
     # -- normalisation ------------------------------------------------------------------------
     @staticmethod
@@ -190,6 +220,8 @@ class FunctionSpaceDiffusion(nn.Module):
         parts = [qs, qg]
         if self.cfg.cond_fourier:
             parts += _fourier_features(torch.cat([qs, qg], dim=-1), self.cond_fourier_B)
+        if self.cfg.cond_kinematics:
+            parts += [self.frame_positions(q_s), self.frame_positions(q_g)]
         return torch.cat([*parts, timestep_embedding(t, self.cfg.time_embed)], dim=-1)
 
     # -- model evaluation ---------------------------------------------------------------------
