@@ -185,9 +185,11 @@ class FunctionSpaceDiffusion(nn.Module):
         if robot is None:
             raise UserError("cond_kinematics needs the robot's name (the `robot` init argument)")
         self._robot = make_robot(robot)
-        if not hasattr(self._robot, "frame_matrices") or self._robot.dof != dof:
-            raise UserError(f"cond_kinematics needs a robot with link frames and {dof} joints; "
-                            f"'{robot}' has none: its configuration is already its workspace position")
+        if not hasattr(self._robot, "frame_matrices"):
+            raise UserError(f"cond_kinematics needs a robot with link frames; '{robot}' has none: its "
+                            f"configuration is already its workspace position")
+        if self._robot.dof != dof:
+            raise UserError(f"cond_kinematics: robot '{robot}' has {self._robot.dof} joints, the model {dof}")
         return 3 * self._robot.frame_matrices(torch.zeros(1, dof)).shape[-3]
 
     @torch.compiler.disable  # pytorch-kinematics stays eager inside a compiled training step

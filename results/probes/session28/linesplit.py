@@ -15,7 +15,8 @@ from fsdbench.data import dataset
 from fsdbench.errors import UserError
 from fsdbench.evaluation import queries
 from fsdbench.geometry.validity import ValidityChecker
-from fsdbench.registry import get_env
+from fsdbench.planner import Problem
+from fsdbench.registry import get_env, make_planner
 
 args = sys.argv[1:]
 table = None
@@ -25,11 +26,11 @@ if "--table" in args:
 env_name, q0, q1, outputs = args[0], int(args[1]), int(args[2]), args[3:]
 env = get_env(env_name)
 checker = ValidityChecker(env, "train")
-tau = np.linspace(0.0, 1.0, 64)[None, :, None]
+line_planner = make_planner("linear", env)
 
 
 def line_valid(starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
-    lines = starts[:, None] * (1 - tau) + goals[:, None] * tau
+    lines = np.concatenate([line_planner.plan(Problem(env, "train", s, g), 1, 64) for s, g in zip(starts, goals, strict=True)])
     return np.asarray(checker.check(torch.tensor(lines, dtype=torch.float32)).valid)
 
 
