@@ -237,6 +237,48 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
             console.print(f"wrote {export} ({len(data.trajs)} trajectories)")
 
 
+def _distilled_path(spec: str) -> Path:
+    """A distilled dataset's directory from a path or a name under <workdir>/distilled/."""
+    from fsdbench.runtime import workdir
+
+    path = Path(spec)
+    if not path.is_dir() and (workdir() / "distilled" / spec).is_dir():
+        path = workdir() / "distilled" / spec
+    if not path.is_dir():
+        have = sorted(p.name for p in (workdir() / "distilled").glob("*") if p.is_dir())
+        raise UserError(f"--extra-data {spec}: no such distilled dataset; "
+                        + (f"found: {', '.join(have)}" if have else "run `fsdbench distill --env ENV` first"))
+    return path
+
+
+@app.command()
+def distill(env: str = typer.Option(..., "--env"),
+            teacher: str = typer.Option("fsdmp", "--teacher", help="a trained guided planner, or planner@tag"),
+            queries: int = typer.Option(1500, "--queries", help="fresh start-goal pairs to try"),
+            samples: int = typer.Option(2, "--samples", help="guided samples per pair"),
+            per_query: int = typer.Option(2, "--per-query", help="valid samples kept per pair (at most)"),
+            detours_only: bool = typer.Option(True, "--detours-only/--all-pairs",
+                                              help="only pairs whose straight joint-space line is invalid"),
+            batch: int = typer.Option(64, "--batch", help="pairs sampled together"),
+            seed: int = typer.Option(0, "--seed"),
+            workdir: Path = WorkdirOpt):
+    """Build (or resume) a distilled dataset: the teacher's guided samples on fresh start-goal pairs
+    (drawn as the expert dataset draws them), validity-filtered; train on it with `--extra-data`."""
+    _set_workdir(workdir)
+    from fsdbench.data import distill as distill_mod
+    from fsdbench.registry import get_env
+
+    get_env(env)
+    cfg = distill_mod.DistillConfig(queries=queries, samples=samples, per_query=per_query,
+                                    detours_only=detours_only, batch=batch, seed=seed)
+    console = _console()
+    root = distill_mod.build(env, teacher, cfg, console=console)
+    data = distill_mod.load(root)
+    console.print(f"{root}: {len(data.contexts)} pairs, {len(data.trajs)} paths kept "
+                  f"({sum(c['generated'] for c in data.contexts)} drawn); train on it with "
+                  f"`fsdbench train fsdmp --env {env} --extra-data {root.name}`")
+
+
 def _print_stats(console, name, root, st):
     from rich.table import Table
 
@@ -269,9 +311,15 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
                                          "(repeatable; fsdmp and its variants): a probe model in "
                                          "models/<method>/<env>-set-..., its learning curve (--eval-every) "
                                          "in its log.jsonl; the default model is untouched"),
+          extra_data: str = typer.Option(None, "--extra-data",
+                                         help="a distilled dataset (`fsdbench distill`; a directory, or its "
+                                              "name under <workdir>/distilled/) trained on after the expert "
+                                              "data; the model goes to models/<method>/<env>-distilled-<key>"),
           workdir: Path = WorkdirOpt):
     """Train a learned planner; re-running the same command resumes from the last checkpoint."""
     _set_workdir(workdir)
+    import inspect
+
     from fsdbench.config import check_profile
     from fsdbench.registry import env_names, get_env, get_planner_class
 
@@ -279,9 +327,13 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
     cls = get_planner_class(method)
     if not getattr(cls, "learned", False):
         raise UserError(f"planner '{method}' has nothing to train")
+    extra = {}
+    if extra_data is not None:
+        if "extra_data" not in inspect.signature(cls.train).parameters:
+            raise UserError(f"planner '{method}' takes no --extra-data (fsdmp and its variants do)")
+        extra["extra_data"] = _distilled_path(extra_data)
     if N < 3:
         raise UserError(f"--N must be at least 3, got {N}")
-    extra = {}
     if set_:
         from fsdbench.config import parse_settings, settings_tag
         from fsdbench.diffusion.training import TrainConfig
@@ -294,7 +346,7 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
         # the keys with an option of their own are set by that option only
         model_over, train_over = parse_settings(set_, cls.settable_config, TrainConfig,
                                                 exclude=("profile", "steps", "eval_every", "seed"))
-        extra = {**model_over, "train_overrides": train_over, "tag": settings_tag(set_)}
+        extra.update(model_over, train_overrides=train_over, tag=settings_tag(set_))
     console = _console()
     if env is None:
         from fsdbench.runtime import workdir as wd

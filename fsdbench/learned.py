@@ -101,6 +101,10 @@ class LearnedPlanner(Planner):
         used = ds_mod.Dataset.contexts_in_id(self._ckpt["dataset_id"])
         if used < len(data.contexts):
             data = data.first_contexts(used)
+        if self._ckpt.get("extra_data_dir"):
+            from fsdbench.data import distill
+
+            data = data.merged(distill.load(Path(self._ckpt["extra_data_dir"])))
         return data, split_contexts(data.context, seed=self._ckpt.get("train_config", {}).get("seed", 0))
 
     @property
@@ -124,12 +128,26 @@ def split_train_val(full: dict, context: np.ndarray, seed: int) -> tuple[dict, d
     return {k: v[~val] for k, v in full.items()}, {k: v[val] for k, v in full.items()}
 
 
-def training_dataset(env_name: str, profile: str, contexts: int | None = None):
-    """The dataset a learned planner trains on: the one of `profile`, or its first `contexts` contexts."""
+def training_dataset(env_name: str, profile: str, contexts: int | None = None, extra_data: Path | None = None):
+    """The dataset a learned planner trains on: the one of `profile`, or its first `contexts` contexts,
+    followed by the distilled dataset `extra_data` when given (`fsdbench.data.distill`)."""
     from fsdbench.data import dataset as ds_mod
 
     data = ds_mod.load(ds_mod.find(env_name, profile))
-    return data if contexts is None else data.first_contexts(int(contexts))
+    data = data if contexts is None else data.first_contexts(int(contexts))
+    if extra_data is not None:
+        from fsdbench.data import distill
+
+        data = data.merged(distill.load(extra_data))
+    return data
+
+
+def extra_data_tag(extra_data: Path | None, tag: str = "") -> str:
+    """The model tag of a training run with extra data: its own model directory, named by the
+    distilled dataset's key, beside `tag` (that of --set), so the default model is left alone."""
+    if extra_data is None:
+        return tag
+    return "-".join(t for t in (tag, "distilled-" + Path(extra_data).name.rsplit("-", 1)[-1]) if t)
 
 
 def training_meta(method: str, env_name: str, data, N: int, profile: str, **extra) -> dict:

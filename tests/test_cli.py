@@ -74,6 +74,9 @@ COMMANDS: dict[str, tuple[list[str], bool]] = {
     "train-set-bad-value": (["train", "fsdmp", "--env", "simple2d", "--set", "alpha=x"], False),
     "train-set-not-settable": (["train", "mpd", "--env", "simple2d", "--set", "lr=1e-4"], False),
     "plan-tag-on-unlearned": (["plan", "--method", "gpmp@set-x", "--env", "simple2d", "--query", "0"], False),
+    "train-extra-data-not-taken": (["train", "mpd", "--env", "simple2d", "--extra-data", "x"], False),
+    "train-extra-data-missing": (["train", "fsdmp", "--env", "simple2d", "--extra-data", "nope"], False),
+    "distill-bad-queries": (["distill", "--env", "simple2d", "--queries", "0"], False),
     "plan-fsdmp-no-model": (["plan", "--method", "fsdmp", "--env", "simple2d", "--query", "0"], False),
     "unknown-option": (["envs", "--bogus"], False),
     "plugin-envs": (["envs"], True),
@@ -343,6 +346,9 @@ def test_unknown_env_lists_valid_names(cli):
         ("train-set-bad-value", "'x'"),
         ("train-set-not-settable", "takes no --set"),
         ("plan-tag-on-unlearned", "no probe models"),
+        ("train-extra-data-not-taken", "takes no --extra-data"),
+        ("train-extra-data-missing", "no such distilled dataset"),
+        ("distill-bad-queries", "--queries must be at least 1"),
     ],
 )
 def test_bad_input(cli, name, expect):

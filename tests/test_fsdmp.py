@@ -557,3 +557,54 @@ def test_noise_scale_is_a_temperature_from_unbiased_to_deterministic():
     env = get_env("simple2d")
     assert "noise_scale" not in planner(env).settings(False)
     assert planner(env, noise_scale=0.5).settings_id(False) != planner(env).settings_id(False)
+
+
+def test_distilled_data_are_valid_guided_samples_and_train_their_own_model(smoke_simple2d, tmp_path, monkeypatch):
+    """`fsdbench distill`: every kept path passes the validity checker and ends exactly at its pair;
+    with detours_only every pair's straight line is blocked; a block redrawn after its file is lost
+    is the same; training with the extra data merges both datasets into a model of its own tag, and
+    `training_split` rebuilds the merged data. A non-distilled directory is refused."""
+    import shutil
+
+    from fsdbench.cli import _distilled_path
+    from fsdbench.data import distill
+    from fsdbench.data.dataset import context_path
+    from fsdbench.data.storage import load_arrays
+    from fsdbench.diffusion.checkpoint import load_checkpoint
+    from fsdbench.geometry.validity import ValidityChecker
+    from fsdbench.registry import make_planner
+
+    home, expert_root = smoke_simple2d
+    shutil.copytree(home / "datasets", tmp_path / "datasets")
+    monkeypatch.setenv("FSDBENCH_HOME", str(tmp_path))
+    cls = get_planner_class("fsdmp")
+    cls.train("simple2d", profile="smoke", steps=2, progress=False, **SMALL)
+    env = get_env("simple2d")
+    checker = ValidityChecker(env, "train")
+    cfg = distill.DistillConfig(queries=5, samples=6, per_query=2, detours_only=True, batch=4)
+    root = distill.build("simple2d", "fsdmp", cfg, progress=False)
+    data = distill.load(root)
+    assert len(data.contexts) == 5 and len(data.trajs) > 0 and all(c["kept"] <= 2 for c in data.contexts)
+    assert checker.check(torch.as_tensor(data.trajs)).valid.all()
+    np.testing.assert_array_equal(data.trajs[:, 0], data.start.astype(np.float32))
+    np.testing.assert_array_equal(data.trajs[:, -1], data.goal.astype(np.float32))
+    firsts = np.unique(data.context, return_index=True)[1]
+    assert not any(distill.straight_line_valid(checker, data.start[i], data.goal[i]) for i in firsts)
+    before = load_arrays(context_path(root, 1))[0]
+    context_path(root, 1).unlink()
+    distill.build("simple2d", "fsdmp", cfg, progress=False)
+    after = load_arrays(context_path(root, 1))[0]
+    assert all(np.array_equal(before[k], after[k]) for k in before)
+
+    path = cls.train("simple2d", profile="smoke", steps=2, progress=False, extra_data=root, **SMALL)
+    assert path.parent.name == "simple2d-distilled-" + root.name.rsplit("-", 1)[-1]
+    ck = load_checkpoint(path)
+    expert_id, extra_id = ck["dataset_id"].split("+")
+    assert extra_id == data.id and ck["extra_data_dir"] == str(root)
+    merged, held_out = make_planner("fsdmp@" + path.parent.name.removeprefix("simple2d-"), env).training_split()
+    assert len(merged.trajs) == len(held_out) == len(data.trajs) + int(expert_id.split(":")[2].removesuffix("traj"))
+    assert len(np.unique(merged.context)) == len(merged.contexts)
+    with pytest.raises(UserError, match="not a distilled dataset"):
+        distill.load(expert_root)
+    with pytest.raises(UserError, match="no such distilled dataset.*found: simple2d-fsdmp"):
+        _distilled_path("nope")

@@ -313,6 +313,8 @@ class Dataset:
     goal: np.ndarray
     context: np.ndarray  # [n] context id
     contexts: list[dict]  # per-context metadata
+    #: the id of a dataset merged from two (`merged`); empty: computed from this one's contents
+    merged_id: str = ""
 
     @property
     def env_name(self) -> str:
@@ -320,7 +322,21 @@ class Dataset:
 
     @property
     def id(self) -> str:
-        return f"{self.root.name}:{len(self.contexts)}ctx:{len(self.trajs)}traj"
+        return self.merged_id or f"{self.root.name}:{len(self.contexts)}ctx:{len(self.trajs)}traj"
+
+    def merged(self, extra: Dataset) -> Dataset:
+        """This dataset followed by `extra` (a distilled dataset), whose context ids are moved past
+        this one's so that contexts stay distinct (the validation split holds out whole contexts).
+        Its id is `<this id>+<extra id>`, so `contexts_in_id` still names this one's contexts."""
+        if extra.env_name != self.env_name:
+            raise UserError(f"extra data {extra.root.name} is for {extra.env_name}, not {self.env_name}")
+        offset = int(self.context.max()) + 1 if len(self.context) else 0
+        return replace(self, trajs=np.concatenate([self.trajs, extra.trajs]),
+                       vels=np.concatenate([self.vels, extra.vels]), start=np.concatenate([self.start, extra.start]),
+                       goal=np.concatenate([self.goal, extra.goal]),
+                       context=np.concatenate([self.context, extra.context + offset]),
+                       contexts=self.contexts + [{**c, "context": c["context"] + offset} for c in extra.contexts],
+                       merged_id=f"{self.id}+{extra.id}")
 
     @staticmethod
     def contexts_in_id(dataset_id: str) -> int:
@@ -336,6 +352,8 @@ class Dataset:
     def first_contexts(self, k: int) -> Dataset:
         """The dataset restricted to its k lowest context ids (data-scaling runs: with the same seed,
         a dataset built with more contexts contains the smaller one)."""
+        if self.merged_id:
+            raise ValueError("select an expert dataset's contexts before merging extra data into it")
         ids = sorted(c["context"] for c in self.contexts)
         if not 1 <= k <= len(ids):
             raise UserError(f"--contexts must be between 1 and {len(ids)} (the contexts in {self.root.name}), got {k}")
@@ -378,8 +396,10 @@ def load(root: Path) -> Dataset:
         try:
             arrays, meta = load_arrays(f)
         except CorruptArtifact as exc:
-            raise CorruptArtifact(f"{exc}; re-run `fsdbench dataset --env {info['env']} --profile "
-                                  f"{info['config']['profile']}` to regenerate it") from None
+            again = (f"fsdbench distill --env {info['env']} --teacher {info['teacher']}` with its options"
+                     if info.get("kind") == "distilled" else
+                     f"fsdbench dataset --env {info['env']} --profile {info['config']['profile']}`")
+            raise CorruptArtifact(f"{exc}; re-run `{again} to regenerate it") from None
         k = len(arrays["trajs"])
         trajs.append(arrays["trajs"])
         vels.append(arrays["vels"])

@@ -17,6 +17,7 @@ from fsdbench.diffusion.guidance import GuideConfig
 from fsdbench.learned import (
     LearnedPlanner,
     curve_hook,
+    extra_data_tag,
     model_dir,
     split_contexts,
     split_train_val,
@@ -149,7 +150,7 @@ class FSDMPPlanner(LearnedPlanner):
               stop_at_step: int | None = None,
               time_budget: float | None = None, segments: int | None = None, reverse: bool | None = None,
               splices: int | None = None, train_overrides: dict | None = None, tag: str = "",
-              **model_overrides):
+              extra_data=None, **model_overrides):
         import torch
 
         from fsdbench import spectral
@@ -163,7 +164,8 @@ class FSDMPPlanner(LearnedPlanner):
         cfg = cls.model_config(**model_overrides)
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed,
                                        **(train_overrides or {}))
-        data = training_dataset(env_name, dataset_profile or profile, contexts)
+        data = training_dataset(env_name, dataset_profile or profile, contexts, extra_data)
+        tag = extra_data_tag(extra_data, tag)
         x = torch.as_tensor(data.at_resolution(N))
         q_s = torch.as_tensor(data.start, dtype=torch.float32)
         q_g = torch.as_tensor(data.goal, dtype=torch.float32)
@@ -195,7 +197,7 @@ class FSDMPPlanner(LearnedPlanner):
             train_data = {"b0": torch.cat([train_data["b0"], ab]), "q_s": torch.cat([train_data["q_s"], aug[:, 0]]),
                           "q_g": torch.cat([train_data["q_g"], aug[:, -1]])}
         meta = training_meta(cls.name, env_name, data, N, profile, segments=segments, reverse=reverse,
-                             splices=splices)
+                             splices=splices, **({"extra_data_dir": str(extra_data)} if extra_data else {}))
         hook = curve_hook(cls, env, tcfg)
         out_dir = model_dir(cls.name, env_name, tag)
         if console:
