@@ -99,12 +99,8 @@ class LearnedPlanner(Planner):
         self.load()
         data = ds_mod.load(Path(self._ckpt["dataset_dir"]))
         used = ds_mod.Dataset.contexts_in_id(self._ckpt["dataset_id"])
-        if used < len(data.contexts):
-            data = data.first_contexts(used)
-        if self._ckpt.get("extra_data_dir"):
-            from fsdbench.data import distill
-
-            data = data.merged(distill.load(Path(self._ckpt["extra_data_dir"])))
+        data = select_training_data(data, used if used < len(data.contexts) else None,
+                                    self._ckpt.get("extra_data_dir"))
         return data, split_contexts(data.context, seed=self._ckpt.get("train_config", {}).get("seed", 0))
 
     @property
@@ -133,12 +129,17 @@ def training_dataset(env_name: str, profile: str, contexts: int | None = None, e
     followed by the distilled dataset `extra_data` when given (`fsdbench.data.distill`)."""
     from fsdbench.data import dataset as ds_mod
 
-    data = ds_mod.load(ds_mod.find(env_name, profile))
+    return select_training_data(ds_mod.load(ds_mod.find(env_name, profile)), contexts, extra_data)
+
+
+def select_training_data(data, contexts: int | None = None, extra_data: Path | str | None = None):
+    """An expert dataset's first `contexts` contexts (all when None), followed by the distilled
+    dataset at `extra_data` when given."""
     data = data if contexts is None else data.first_contexts(int(contexts))
-    if extra_data is not None:
+    if extra_data:
         from fsdbench.data import distill
 
-        data = data.merged(distill.load(extra_data))
+        data = data.merged(distill.load(Path(extra_data)))
     return data
 
 

@@ -89,7 +89,10 @@ def guided_samples(teacher, q_start, q_goal, N: int, generator):
 def distill_dir(env_name: str, teacher_spec: str, cfg: DistillConfig, checkpoint_id: str) -> Path:
     from fsdbench.runtime import workdir
 
-    d = {k: v for k, v in asdict(cfg).items() if k not in ("queries", "batch")}
+    # `queries` only extends the stream; `batch` sets the blocks' noise seeds, so it is part of the
+    # key unless it is the default (the key of the directories written before it was)
+    d = {k: v for k, v in asdict(cfg).items()
+         if k != "queries" and not (k == "batch" and v == DistillConfig.batch)}
     key = hashlib.sha256(json.dumps({**d, "teacher": checkpoint_id}, sort_keys=True).encode()).hexdigest()[:8]
     return workdir() / "distilled" / f"{env_name}-{teacher_spec.replace('@', '-')}-s{cfg.seed}-{key}"
 
@@ -150,8 +153,8 @@ def build(env_name: str, teacher_spec: str, cfg: DistillConfig, console=None, pr
     t0 = time.perf_counter()
     with Progress(*columns, console=console, disable=not progress) as bar:
         task = bar.add_task(f"{env_name} pairs", total=sum(map(len, todo)), kept=0, rate="")
+        tag = f"fsdbench-distill:{env_name}:{cfg.seed}:{{i}}"
         for blk in todo:
-            tag = f"fsdbench-distill:{env_name}:{cfg.seed}:{{i}}"
             pairs = [fresh_pair(env, cutoff, checker, np.random.default_rng(stream_seed(tag, i)), cfg.detours_only)
                      for i in blk]
             q_s = torch.as_tensor(np.repeat([p[0] for p in pairs], cfg.samples, 0), dtype=torch.float32)
@@ -167,6 +170,8 @@ def build(env_name: str, teacher_spec: str, cfg: DistillConfig, console=None, pr
                     "trajs": good.astype(np.float32),
                     "vels": np.gradient(good, 1.0 / (cfg.N - 1), axis=1).astype(np.float32),
                     "start": pairs[k][0], "goal": pairs[k][1]},
+                    # the expert datasets' record fields, so `Dataset.stats` reads both; a sample the
+                    # checker refuses counts where an expert path failing after GPMP does
                     {"context": i, "generated": cfg.samples, "rrt_failures": 0,
                      "gpmp_failures": int(cfg.samples - valid[k].sum()), "kept": len(good), "timings": {}})
                 kept += len(good)
