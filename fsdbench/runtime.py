@@ -78,3 +78,20 @@ def package_versions() -> dict[str, str]:
         except PackageNotFoundError:
             out[name] = "absent"
     return out
+
+
+def progress_bar(console, enabled: bool, *fields: str):
+    """A rich Progress in the layout of every long stage: description, bar, done/total, the text
+    columns `fields` (rich templates such as "loss {task.fields[loss]}"), elapsed time and ETA."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    *(TextColumn(f) for f in fields), TimeElapsedColumn(), TimeRemainingColumn(),
+                    console=console, disable=not enabled)

@@ -233,20 +233,11 @@ def build(env_name: str, cfg: DatasetConfig, workers: int = 1, shard: str | None
                                    "fsdbench.geometry.fcl_checker", "torch", "pytorch_kinematics",
                                    "gtsam", "fcl", "ompl.geometric", "envs", "scipy.interpolate"])
     kept = generated = 0
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+    from fsdbench.runtime import progress_bar
 
-    columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("{task.fields[kept]} kept"), TextColumn("{task.fields[rate]}"),
-               TimeElapsedColumn(), TimeRemainingColumn()]
     t0 = time.perf_counter()
-    with _sigterm_as_interrupt(), Progress(*columns, console=console, disable=not progress) as bar, \
+    with _sigterm_as_interrupt(), progress_bar(console, progress, "{task.fields[kept]} kept",
+                                               "{task.fields[rate]}") as bar, \
             ctx_mp.Pool(workers, maxtasksperchild=1, initializer=_exit_with_parent,
                         initargs=(os.getpid(),)) as pool:
         task = bar.add_task(f"{env_name} contexts", total=len(jobs), kept="0/0", rate="")

@@ -112,18 +112,10 @@ def _done(path: Path, report) -> bool:
 def build(env_name: str, teacher_spec: str, cfg: DistillConfig, console=None, progress: bool = True) -> Path:
     """Draw (or resume) a distilled dataset from the teacher planner's guided samples."""
     import torch
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
 
     from fsdbench.geometry.validity import ValidityChecker
     from fsdbench.registry import get_env, make_planner
-    from fsdbench.runtime import git_commit, package_versions, torch_setup
+    from fsdbench.runtime import git_commit, package_versions, progress_bar, torch_setup
 
     cfg.check()
     torch_setup()
@@ -147,11 +139,8 @@ def build(env_name: str, teacher_spec: str, cfg: DistillConfig, console=None, pr
     say(f"distilled dataset {root.name}: {cfg.queries - sum(map(len, todo))}/{cfg.queries} pairs done; "
         f"teacher {teacher_spec} (step {info['step']}), {cfg.samples} guided samples per pair")
     kept = drawn = 0
-    columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("{task.fields[kept]} paths kept"), TextColumn("{task.fields[rate]}"),
-               TimeElapsedColumn(), TimeRemainingColumn()]
     t0 = time.perf_counter()
-    with Progress(*columns, console=console, disable=not progress) as bar:
+    with progress_bar(console, progress, "{task.fields[kept]} paths kept", "{task.fields[rate]}") as bar:
         task = bar.add_task(f"{env_name} pairs", total=sum(map(len, todo)), kept=0, rate="")
         tag = f"fsdbench-distill:{env_name}:{cfg.seed}:{{i}}"
         for blk in todo:

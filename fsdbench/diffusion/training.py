@@ -172,14 +172,12 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
         with open(log_path, "a") as f:
             f.write(json.dumps(rec) + "\n")
 
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from fsdbench.runtime import progress_bar
 
-    columns = [TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-               TextColumn("loss {task.fields[loss]}"), TextColumn("val {task.fields[val]}"),
-               TextColumn("{task.fields[rate]} steps/s"), TimeElapsedColumn(), TimeRemainingColumn()]
     model.train()
     ema_loss, val = None, None
-    with Progress(*columns, console=console, disable=not progress) as bar:
+    with progress_bar(console, progress, "loss {task.fields[loss]}", "val {task.fields[val]}",
+                      "{task.fields[rate]} steps/s") as bar:
         task = bar.add_task(meta.get("name", "train"), total=cfg.steps, completed=step, loss="-", val="-", rate="-")
         t_last, s_last = time.perf_counter(), step
         t_call = t_ckpt = time.perf_counter()

@@ -45,30 +45,19 @@ def parse_methods(spec: str) -> list[str]:
 
 def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
     """Evaluate; returns counts of rows written / skipped and the notes (skips, missing models)."""
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
     from fsdbench.evaluation import queries as qmod
     from fsdbench.evaluation.metrics import query_metrics
     from fsdbench.evaluation.tables import NOT_APPLICABLE
     from fsdbench.geometry.validity import ValidityChecker
     from fsdbench.planner import Problem
     from fsdbench.registry import get_env, make_planner
-    from fsdbench.runtime import git_commit, torch_setup
+    from fsdbench.runtime import git_commit, progress_bar, torch_setup
 
     torch_setup()
     notes, written, skipped = [], 0, 0
     i_shard, n_shard = spec.shard
     commit, host = git_commit(), platform.node()
-    columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("valid {task.fields[valid]}"), TimeElapsedColumn(), TimeRemainingColumn()]
-    with Progress(*columns, console=console, disable=not progress) as bar:
+    with progress_bar(console, progress, "valid {task.fields[valid]}") as bar:
         for env_name in spec.envs:
             env = get_env(env_name)
             # the rows name a query by its stream index; each setting has its own filtered set
