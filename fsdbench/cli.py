@@ -314,7 +314,7 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
           extra_data: str = typer.Option(None, "--extra-data",
                                          help="a distilled dataset (`fsdbench distill`; a directory, or its "
                                               "name under <workdir>/distilled/) trained on after the expert "
-                                              "data; the model goes to models/<method>/<env>-distilled-<key>"),
+                                              "data; the model goes to models/<method>/<env>-distilled-<key>-<P>pairs"),
           workdir: Path = WorkdirOpt):
     """Train a learned planner; re-running the same command resumes from the last checkpoint."""
     _set_workdir(workdir)

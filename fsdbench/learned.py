@@ -98,9 +98,13 @@ class LearnedPlanner(Planner):
 
         self.load()
         data = ds_mod.load(Path(self._ckpt["dataset_dir"]))
-        used = ds_mod.Dataset.contexts_in_id(self._ckpt["dataset_id"])
+        dataset_id = self._ckpt["dataset_id"]
+        used = ds_mod.Dataset.contexts_in_id(dataset_id)
+        # a distilled set may have grown since (`fsdbench distill --queries` extends it): take the
+        # pairs the run trained on, which its id names
+        extra_pairs = ds_mod.Dataset.contexts_in_id(dataset_id.split("+", 1)[1]) if "+" in dataset_id else None
         data = select_training_data(data, used if used < len(data.contexts) else None,
-                                    self._ckpt.get("extra_data_dir"))
+                                    self._ckpt.get("extra_data_dir"), extra_pairs)
         return data, split_contexts(data.context, seed=self._ckpt.get("train_config", {}).get("seed", 0))
 
     @property
@@ -132,23 +136,30 @@ def training_dataset(env_name: str, profile: str, contexts: int | None = None, e
     return select_training_data(ds_mod.load(ds_mod.find(env_name, profile)), contexts, extra_data)
 
 
-def select_training_data(data, contexts: int | None = None, extra_data: Path | str | None = None):
+def select_training_data(data, contexts: int | None = None, extra_data: Path | str | None = None,
+                         extra_pairs: int | None = None):
     """An expert dataset's first `contexts` contexts (all when None), followed by the distilled
-    dataset at `extra_data` when given."""
+    dataset at `extra_data` (its first `extra_pairs` pairs; all when None) when given."""
     data = data if contexts is None else data.first_contexts(int(contexts))
     if extra_data:
         from fsdbench.data import distill
 
-        data = data.merged(distill.load(Path(extra_data)))
+        extra = distill.load(Path(extra_data))
+        if extra_pairs is not None and extra_pairs < len(extra.contexts):
+            extra = extra.first_contexts(int(extra_pairs))
+        data = data.merged(extra)
     return data
 
 
-def extra_data_tag(extra_data: Path | None, tag: str = "") -> str:
-    """The model tag of a training run with extra data: its own model directory, named by the
-    distilled dataset's key, beside `tag` (that of --set), so the default model is left alone."""
-    if extra_data is None:
+def extra_data_tag(data, tag: str = "") -> str:
+    """The model tag of a training run on expert data merged with a distilled set (`data.merged_id`):
+    its own model directory beside `tag` (that of --set), named by the distilled set's key and its
+    number of pairs, so the default model is left alone and a grown set trains a model of its own."""
+    if not data.merged_id:
         return tag
-    return "-".join(t for t in (tag, "distilled-" + Path(extra_data).name.rsplit("-", 1)[-1]) if t)
+    extra_id = data.merged_id.split("+", 1)[1]
+    key, pairs = extra_id.split(":")[0].rsplit("-", 1)[-1], type(data).contexts_in_id(extra_id)
+    return "-".join(t for t in (tag, f"distilled-{key}-{pairs}pairs") if t)
 
 
 def training_meta(method: str, env_name: str, data, N: int, profile: str, **extra) -> dict:

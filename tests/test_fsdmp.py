@@ -1,6 +1,6 @@
 """FSD-MP: DST-FNO resolution behaviour, endpoints, band-limiting, training, resume, guidance."""
 
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
@@ -597,13 +597,21 @@ def test_distilled_data_are_valid_guided_samples_and_train_their_own_model(smoke
     assert all(np.array_equal(before[k], after[k]) for k in before)
 
     path = cls.train("simple2d", profile="smoke", steps=2, progress=False, extra_data=root, **SMALL)
-    assert path.parent.name == "simple2d-distilled-" + root.name.rsplit("-", 1)[-1]
+    assert path.parent.name == "simple2d-distilled-" + root.name.rsplit("-", 1)[-1] + "-5pairs"
     ck = load_checkpoint(path)
     expert_id, extra_id = ck["dataset_id"].split("+")
     assert extra_id == data.id and ck["extra_data_dir"] == str(root)
-    merged, held_out = make_planner("fsdmp@" + path.parent.name.removeprefix("simple2d-"), env).training_split()
+    student = make_planner("fsdmp@" + path.parent.name.removeprefix("simple2d-"), env)
+    merged, held_out = student.training_split()
     assert len(merged.trajs) == len(held_out) == len(data.trajs) + int(expert_id.split(":")[2].removesuffix("traj"))
     assert len(np.unique(merged.context)) == len(merged.contexts)
+    # growing the set (same directory, more pairs) leaves the trained run's split alone and trains
+    # a model of its own
+    grown = distill.build("simple2d", "fsdmp", replace(cfg, queries=7), progress=False)
+    assert grown == root and len(distill.load(root).contexts) == 7
+    assert len(student.training_split()[0].trajs) == len(merged.trajs)
+    path7 = cls.train("simple2d", profile="smoke", steps=2, progress=False, extra_data=root, **SMALL)
+    assert path7.parent.name == path.parent.name.replace("-5pairs", "-7pairs")
     with pytest.raises(UserError, match="not a distilled dataset"):
         distill.load(expert_root)
     with pytest.raises(UserError, match="no such distilled dataset.*found: simple2d-fsdmp"):

@@ -179,7 +179,9 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
     with progress_bar(console, progress, "loss {task.fields[loss]}", "val {task.fields[val]}",
                       "{task.fields[rate]} steps/s") as bar:
         task = bar.add_task(meta.get("name", "train"), total=cfg.steps, completed=step, loss="-", val="-", rate="-")
-        t_last, s_last = time.perf_counter(), step
+        # the rate counts training steps only (`wall`), not validation, learning-curve evaluations
+        # or checkpoints, which made it read 0.1 steps/s after a long evaluation
+        t_last, s_last, wall_last = time.perf_counter(), step, wall
         t_call = t_ckpt = time.perf_counter()
         while step < cfg.steps:
             if (stop_at_step is not None and step >= stop_at_step) or \
@@ -212,8 +214,8 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
             if now - t_last > 1.0 or step == cfg.steps:
                 bar.update(task, completed=step, loss=f"{ema_loss:.4f}",
                            val="-" if val is None else f"{val:.4f}",
-                           rate=f"{(step - s_last) / (now - t_last):.1f}")
-                t_last, s_last = now, step
+                           rate=f"{(step - s_last) / max(wall - wall_last, 1e-9):.1f}")
+                t_last, s_last, wall_last = now, step, wall
     return ckpt_path
 
 

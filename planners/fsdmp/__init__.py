@@ -165,7 +165,7 @@ class FSDMPPlanner(LearnedPlanner):
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed,
                                        **(train_overrides or {}))
         data = training_dataset(env_name, dataset_profile or profile, contexts, extra_data)
-        tag = extra_data_tag(extra_data, tag)
+        tag = extra_data_tag(data, tag)
         x = torch.as_tensor(data.at_resolution(N))
         q_s = torch.as_tensor(data.start, dtype=torch.float32)
         q_g = torch.as_tensor(data.goal, dtype=torch.float32)
