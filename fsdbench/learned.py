@@ -102,7 +102,8 @@ class LearnedPlanner(Planner):
         used = ds_mod.Dataset.contexts_in_id(dataset_id)
         # a distilled set may have grown since (`fsdbench distill --queries` extends it): take the
         # pairs the run trained on, which its id names
-        extra_pairs = ds_mod.Dataset.contexts_in_id(dataset_id.split("+", 1)[1]) if "+" in dataset_id else None
+        extra_id = ds_mod.Dataset.extra_in_id(dataset_id)
+        extra_pairs = ds_mod.Dataset.contexts_in_id(extra_id) if extra_id else None
         data = select_training_data(data, used if used < len(data.contexts) else None,
                                     self._ckpt.get("extra_data_dir"), extra_pairs)
         return data, split_contexts(data.context, seed=self._ckpt.get("train_config", {}).get("seed", 0))
@@ -155,9 +156,9 @@ def extra_data_tag(data, tag: str = "") -> str:
     """The model tag of a training run on expert data merged with a distilled set (`data.merged_id`):
     its own model directory beside `tag` (that of --set), named by the distilled set's key and its
     number of pairs, so the default model is left alone and a grown set trains a model of its own."""
-    if not data.merged_id:
+    extra_id = type(data).extra_in_id(data.id)
+    if not extra_id:
         return tag
-    extra_id = data.merged_id.split("+", 1)[1]
     key, pairs = extra_id.split(":")[0].rsplit("-", 1)[-1], type(data).contexts_in_id(extra_id)
     return "-".join(t for t in (tag, f"distilled-{key}-{pairs}pairs") if t)
 

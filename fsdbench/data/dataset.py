@@ -334,6 +334,11 @@ class Dataset:
         """The number of contexts an `id` names (a `--contexts K` run's data are the first K)."""
         return int(dataset_id.split(":")[1].removesuffix("ctx"))
 
+    @staticmethod
+    def extra_in_id(dataset_id: str) -> str | None:
+        """The id of the extra (distilled) data a merged `id` names, None for an unmerged one."""
+        return dataset_id.split("+", 1)[1] if "+" in dataset_id else None
+
     def at_resolution(self, n: int) -> np.ndarray:
         """Trajectories resampled to n waypoints by the dataset's cubic interpolant."""
         from fsdbench.data.resample import resample
