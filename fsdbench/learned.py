@@ -156,10 +156,12 @@ def extra_data_tag(data, tag: str = "") -> str:
     """The model tag of a training run on expert data merged with a distilled set (`data.merged_id`):
     its own model directory beside `tag` (that of --set), named by the distilled set's key and its
     number of pairs, so the default model is left alone and a grown set trains a model of its own."""
-    extra_id = type(data).extra_in_id(data.id)
+    from fsdbench.data.dataset import Dataset
+
+    extra_id = Dataset.extra_in_id(data.id)
     if not extra_id:
         return tag
-    key, pairs = extra_id.split(":")[0].rsplit("-", 1)[-1], type(data).contexts_in_id(extra_id)
+    key, pairs = extra_id.split(":")[0].rsplit("-", 1)[-1], Dataset.contexts_in_id(extra_id)
     return "-".join(t for t in (tag, f"distilled-{key}-{pairs}pairs") if t)
 
 
