@@ -483,7 +483,7 @@ def test_operator_matches_the_layer_formula(basis, N):
 def test_clearance_features_are_the_training_obstacles_distance():
     """The clearance inputs are tanh(d/s) of the distance from each point of the absolute noisy
     trajectory to the training obstacles (minus the robot radius), and survive a rebuild from
-    init_args; a robot that is not a point is refused."""
+    init_args."""
     from planners.fsdmp import training_obstacles
 
     env = get_env("dense2d")
@@ -498,8 +498,31 @@ def test_clearance_features_are_the_training_obstacles_distance():
     d = env.obstacles("train").sdf(x) - env.robot.sphere_radii[0]
     for j, s in enumerate((0.05, 0.2)):
         np.testing.assert_allclose(feats[..., 4 + j].numpy(), torch.tanh(d / s).numpy(), atol=1e-5)
-    with pytest.raises(UserError):
-        training_obstacles(get_env("spheres3d"))
+
+
+def test_panda_clearance_features_are_each_sphere_distance():
+    """On the Panda there is one clearance channel per collision sphere and scale: tanh(d/s) of the
+    sphere's signed distance to the training obstacles, its centre from forward kinematics."""
+    from fsdbench.geometry.robots import Panda
+    from planners.fsdmp import training_obstacles
+
+    env = get_env("spheres3d")
+    lo, hi = env.robot.q_lower.tolist(), env.robot.q_upper.tolist()
+    cfg = asdict(FSDConfig(modes=8, width=16, layers=2, fourier_features=0, pos_features=0,
+                           clearance_scales=(0.05, 0.2)))
+    m = FunctionSpaceDiffusion(7, cfg, lo, hi, train_N=16, obstacles=training_obstacles(env), robot="panda")
+    again = FunctionSpaceDiffusion(**m.init_args)
+    q_s, q_g = torch.zeros(2, 7), torch.full((2, 7), 0.4)
+    q_s[:, 3] = q_g[:, 3] = -1.5
+    b, tau = torch.randn(2, 8, 7) * 0.05, spectral.grid(16)
+    feats = again.net_input(b, q_s, q_g, tau)
+    x = spectral.from_zero_end(spectral.dst_synth(b, 16), q_s, q_g, tau).double()
+    d = env.obstacles("train").sdf(Panda().spheres(x)) - torch.as_tensor(Panda.sphere_radii)
+    n = len(Panda.sphere_radii)
+    assert feats.shape[-1] == 2 * 7 + 2 * n
+    for j, s in enumerate((0.05, 0.2)):
+        np.testing.assert_allclose(feats[..., 14 + j * n:14 + (j + 1) * n].numpy(), torch.tanh(d / s).numpy(),
+                                   atol=1e-4)
 
 
 def test_kinematic_conditioning_is_the_link_frames_of_the_endpoints():

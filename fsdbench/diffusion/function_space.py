@@ -65,11 +65,12 @@ class FSDConfig:
     # 64 features σ=1 38 / 44 %, σ=2 36 / 42 %, σ=4 23 / 25 %, 128 features σ=2 38 / 44 %
     fourier_features: int = 128
     fourier_scale: float = 2.0
-    # clearance features: the signed distance from each point of the absolute noisy trajectory to the
-    # training obstacles (minus the robot radius), as tanh(d/s) for s in `clearance_scales`. Still a
-    # pointwise function of the configuration, like the Fourier features, but one the network does
-    # not have to learn; only for robots whose configuration is a workspace point (the point mass).
-    # The obstacles travel in the model's init arguments. Off = the paper's inputs.
+    # clearance features: for each collision sphere of the robot at each point of the absolute noisy
+    # trajectory, the signed distance of the sphere to the training obstacles, as tanh(d/s) for s in
+    # `clearance_scales` (one channel per sphere and scale: 1 for the point mass, 44 for the Panda,
+    # whose sphere centres come from forward kinematics). Still a pointwise function of the
+    # configuration, like the Fourier features, but one the network does not have to learn. The
+    # obstacles travel in the model's init arguments. Off = the paper's inputs.
     clearance_scales: tuple[float, ...] = ()
     # random Fourier features sin/cos(2π B_c [q_s; q_g]) appended to the FiLM conditioning vector.
     # The pointwise path sees its position through Fourier features, but the conditioning MLP sees
@@ -141,13 +142,7 @@ class FunctionSpaceDiffusion(nn.Module):
             self.init_args["robot"] = robot
         self.cfg = FSDConfig(**config)
         kin_dim = self._init_kinematics(robot, dof) if self.cfg.cond_kinematics else 0
-        if self.cfg.clearance_scales:
-            if obstacles is None:
-                raise UserError("clearance features need the training obstacles (and the robot radius)")
-            self._obstacles = {k: torch.tensor(v, dtype=torch.float32).reshape(-1, dof) if k != "sphere_r"
-                               else torch.tensor(v, dtype=torch.float32) for k, v in obstacles.items()
-                               if k != "robot_radius"}
-            self._robot_radius = float(obstacles["robot_radius"])
+        n_spheres = self._init_clearance(obstacles, robot) if self.cfg.clearance_scales else 0
         self.dof, self.train_N = dof, train_N
         self.train_cost = None  # TrajectoryCost of the training setting, for `collision_loss`
         self._compiled_predict = None  # set by `compile_training`
@@ -160,7 +155,7 @@ class FunctionSpaceDiffusion(nn.Module):
         self.register_buffer("scale", torch.ones(dof) if scale is None else torch.tensor(scale, dtype=torch.float32))
         self.register_buffer("xi_std", self.prior.sine_variances().sqrt().float())  # [K]
         cond_dim = 2 * dof + 2 * self.cfg.cond_fourier + 2 * kin_dim + self.cfg.time_embed
-        in_ch = 2 * dof * (1 + self.cfg.pos_features) + 2 * self.cfg.fourier_features + len(self.cfg.clearance_scales)
+        in_ch = 2 * dof * (1 + self.cfg.pos_features) + 2 * self.cfg.fourier_features + len(self.cfg.clearance_scales) * n_spheres
         g = torch.Generator().manual_seed(1234)
         self.register_buffer("fourier_B", self.cfg.fourier_scale * torch.randn(dof, self.cfg.fourier_features,
                                                                                 generator=g),
@@ -191,6 +186,32 @@ class FunctionSpaceDiffusion(nn.Module):
         if self._robot.dof != dof:
             raise UserError(f"cond_kinematics: robot '{robot}' has {self._robot.dof} joints, the model {dof}")
         return 3 * self._robot.frame_matrices(torch.zeros(1, dof)).shape[-3]
+
+    def _init_clearance(self, obstacles: dict | None, robot: str | None) -> int:
+        """Set up the clearance features; returns the number of collision spheres. Models of the
+        point mass name no robot and carry its radius with the obstacles (`robot_radius`)."""
+        from fsdbench.geometry.robots import make_robot
+
+        if obstacles is None:
+            raise UserError("clearance features need the training obstacles")
+        self._clearance_robot = make_robot(robot or "pointmass")
+        dim = self._clearance_robot.workspace_dim
+        self._obstacles = {k: torch.tensor(v, dtype=torch.float32).reshape(-1, dim) if k != "sphere_r"
+                           else torch.tensor(v, dtype=torch.float32) for k, v in obstacles.items()
+                           if k != "robot_radius"}
+        radii = [obstacles["robot_radius"]] if "robot_radius" in obstacles else self._clearance_robot.sphere_radii
+        self._sphere_radii = torch.tensor(radii, dtype=torch.float32)
+        return len(self._sphere_radii)
+
+    @torch.compiler.disable  # pytorch-kinematics stays eager inside a compiled training step
+    def sphere_clearance(self, q: torch.Tensor) -> torch.Tensor:
+        """Signed distance [..., S] of each collision sphere at configurations q [..., dof] to the
+        training obstacles (no gradient: a fixed input encoding)."""
+        from fsdbench.geometry.primitives import signed_distance
+
+        with torch.no_grad():
+            centers = self._clearance_robot.spheres(q.detach().float())
+            return signed_distance(centers, self._obstacles) - self._sphere_radii
 
     @torch.compiler.disable  # pytorch-kinematics stays eager inside a compiled training step
     def frame_positions(self, q: torch.Tensor) -> torch.Tensor:
@@ -235,11 +256,8 @@ class FunctionSpaceDiffusion(nn.Module):
         x_abs = self.normalise_q(x_q)
         feats = [x_in, x_abs]
         if self.cfg.clearance_scales:
-            from fsdbench.geometry.primitives import signed_distance
-
-            with torch.no_grad():  # a fixed input encoding: no gradient flows through the geometry
-                d = signed_distance(x_q.detach(), self._obstacles) - self._robot_radius
-            feats += [torch.tanh(d / s)[..., None] for s in self.cfg.clearance_scales]
+            d = self.sphere_clearance(x_q)
+            feats += [torch.tanh(d / s) for s in self.cfg.clearance_scales]
         if self.cfg.pos_features:  # [sin(2^j π x), cos(2^j π x)] for j = 0, 1, ..., in one block
             octave = torch.pi * 2.0 ** torch.arange(self.cfg.pos_features, dtype=x_abs.dtype)
             arg = x_abs[..., None, :] * octave[:, None]  # [B, N, J, C]
