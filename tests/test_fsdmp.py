@@ -498,6 +498,10 @@ def test_clearance_features_are_the_training_obstacles_distance():
     d = env.obstacles("train").sdf(x) - env.robot.sphere_radii[0]
     for j, s in enumerate((0.05, 0.2)):
         np.testing.assert_allclose(feats[..., 4 + j].numpy(), torch.tanh(d / s).numpy(), atol=1e-5)
+    # a point-mass model saved before the Panda had clearance features: no robot, a `robot_radius`
+    older = FunctionSpaceDiffusion(2, cfg, [-1, -1], [1, 1], train_N=64,
+                                   obstacles={**training_obstacles(env), "robot_radius": 0.01})
+    torch.testing.assert_close(older.net_input(b, q, -q, tau), feats)
 
 
 def test_panda_clearance_features_are_each_sphere_distance():

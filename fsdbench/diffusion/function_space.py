@@ -188,8 +188,8 @@ class FunctionSpaceDiffusion(nn.Module):
         return 3 * self._robot.frame_matrices(torch.zeros(1, dof)).shape[-3]
 
     def _init_clearance(self, obstacles: dict | None, robot: str | None) -> int:
-        """Set up the clearance features; returns the number of collision spheres. Models of the
-        point mass name no robot and carry its radius with the obstacles (`robot_radius`)."""
+        """Set up the clearance features; returns the number of collision spheres. Point-mass models
+        saved before the Panda had them name no robot and carry its radius as `robot_radius`."""
         from fsdbench.geometry.robots import make_robot
 
         if obstacles is None:

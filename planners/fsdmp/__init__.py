@@ -78,8 +78,7 @@ class FSDMPPlanner(LearnedPlanner):
         return FunctionSpaceDiffusion(env.robot.dof, asdict(cfg), env.robot.q_lower.tolist(),
                                       env.robot.q_upper.tolist(), scale, train_N=N,
                                       obstacles=training_obstacles(env) if cfg.clearance_scales else None,
-                                      robot=env.robot_name if cfg.cond_kinematics or (
-                                          cfg.clearance_scales and env.robot_name != "pointmass") else None)
+                                      robot=env.robot_name if cfg.cond_kinematics or cfg.clearance_scales else None)
 
     #: guidance settings per environment on top of GuideConfig (tuned on that environment's validation
     #: queries, extra setting, N=64). dense2d (10 queries x 50 samples, 10k-step model): weight 1 / 2 /
@@ -211,10 +210,8 @@ class FSDMPPlanner(LearnedPlanner):
 
 def training_obstacles(env) -> dict:
     """The training-setting obstacles as plain lists (a model init argument of the clearance
-    features), with the robot radius for the point mass (whose models name no robot: the Panda's
-    sphere radii come with the robot)."""
-    arrays = {k: v.tolist() for k, v in env.obstacles("train").arrays().items()}
-    return {**arrays, "robot_radius": float(env.robot.sphere_radii[0])} if env.robot_name == "pointmass" else arrays
+    features; the sphere radii come with the robot)."""
+    return {k: v.tolist() for k, v in env.obstacles("train").arrays().items()}
 
 
 class FSDMPFNOPlanner(FSDMPPlanner):
