@@ -141,8 +141,15 @@ class FunctionSpaceDiffusion(nn.Module):
         if robot is not None:  # only when given, so that earlier checkpoints' init_args still match
             self.init_args["robot"] = robot
         self.cfg = FSDConfig(**config)
+        self._robot = None  # one robot model for the features that need its geometry
+        if self.cfg.cond_kinematics or self.cfg.clearance_scales:
+            from fsdbench.geometry.robots import make_robot
+
+            if self.cfg.cond_kinematics and robot is None:
+                raise UserError("cond_kinematics needs the robot's name (the `robot` init argument)")
+            self._robot = make_robot(robot or "pointmass")  # point-mass models may name none
         kin_dim = self._init_kinematics(robot, dof) if self.cfg.cond_kinematics else 0
-        n_spheres = self._init_clearance(obstacles, robot) if self.cfg.clearance_scales else 0
+        n_spheres = self._init_clearance(obstacles) if self.cfg.clearance_scales else 0
         self.dof, self.train_N = dof, train_N
         self.train_cost = None  # TrajectoryCost of the training setting, for `collision_loss`
         self._compiled_predict = None  # set by `compile_training`
@@ -175,11 +182,6 @@ class FunctionSpaceDiffusion(nn.Module):
 
     def _init_kinematics(self, robot: str | None, dof: int) -> int:
         """Set up the link-frame conditioning (`cond_kinematics`); returns its size per endpoint."""
-        from fsdbench.geometry.robots import make_robot
-
-        if robot is None:
-            raise UserError("cond_kinematics needs the robot's name (the `robot` init argument)")
-        self._robot = make_robot(robot)
         if not hasattr(self._robot, "frame_matrices"):
             raise UserError(f"cond_kinematics needs a robot with link frames; '{robot}' has none: its "
                             f"configuration is already its workspace position")
@@ -187,19 +189,16 @@ class FunctionSpaceDiffusion(nn.Module):
             raise UserError(f"cond_kinematics: robot '{robot}' has {self._robot.dof} joints, the model {dof}")
         return 3 * self._robot.frame_matrices(torch.zeros(1, dof)).shape[-3]
 
-    def _init_clearance(self, obstacles: dict | None, robot: str | None) -> int:
+    def _init_clearance(self, obstacles: dict | None) -> int:
         """Set up the clearance features; returns the number of collision spheres. Point-mass models
         saved before the Panda had them name no robot and carry its radius as `robot_radius`."""
-        from fsdbench.geometry.robots import make_robot
-
         if obstacles is None:
             raise UserError("clearance features need the training obstacles")
-        self._clearance_robot = make_robot(robot or "pointmass")
-        dim = self._clearance_robot.workspace_dim
+        dim = self._robot.workspace_dim
         self._obstacles = {k: torch.tensor(v, dtype=torch.float32).reshape(-1, dim) if k != "sphere_r"
                            else torch.tensor(v, dtype=torch.float32) for k, v in obstacles.items()
                            if k != "robot_radius"}
-        radii = [obstacles["robot_radius"]] if "robot_radius" in obstacles else self._clearance_robot.sphere_radii
+        radii = [obstacles["robot_radius"]] if "robot_radius" in obstacles else self._robot.sphere_radii
         self._sphere_radii = torch.tensor(radii, dtype=torch.float32)
         return len(self._sphere_radii)
 
@@ -210,7 +209,7 @@ class FunctionSpaceDiffusion(nn.Module):
         from fsdbench.geometry.primitives import signed_distance
 
         with torch.no_grad():
-            centers = self._clearance_robot.spheres(q.detach().float())
+            centers = self._robot.spheres(q.detach().float())
             return signed_distance(centers, self._obstacles) - self._sphere_radii
 
     @torch.compiler.disable  # pytorch-kinematics stays eager inside a compiled training step
