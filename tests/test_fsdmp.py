@@ -556,6 +556,19 @@ def test_kinematic_conditioning_is_the_link_frames_of_the_endpoints():
         FunctionSpaceDiffusion(7, cfg, lo, hi)
 
 
+def test_model_defaults_per_robot_under_every_variant():
+    """The Panda defaults to v from the paper's inputs, the point mass to x0 with the features; each
+    ablation variant keeps the robot's defaults and swaps only its own part; --set wins over both."""
+    for name, swapped in (("fsdmp", {}), ("fsdmp-fno", {"basis": "fft"}), ("fsdmp-white", {"white": True}),
+                          ("fsdmp-unet", {"backbone": "unet"})):
+        cls = get_planner_class(name)
+        panda, point = cls.model_config("panda"), cls.model_config("pointmass")
+        assert (panda.target, panda.pos_features, panda.fourier_features) == ("v", 0, 0)
+        assert point == replace(FSDConfig(), **swapped)
+        assert panda == replace(FSDConfig(), target="v", pos_features=0, fourier_features=0, **swapped)
+        assert cls.model_config("panda", target="x0").target == "x0"
+
+
 def test_unet_ablation_has_a_comparable_parameter_count():
     """The paper's UNet ablation swaps the backbone at a comparable size (within 20 % here)."""
     n = {}

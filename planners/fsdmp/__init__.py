@@ -66,9 +66,19 @@ class FSDMPPlanner(LearnedPlanner):
     #: validation loss stopped rising (0.0333 against 0.0367 at 9k steps).
     splices_per_path: dict = {}
 
+    #: model defaults per robot on top of FSDConfig. The Panda predicts v from the paper's inputs
+    #: (no octave or random Fourier features of the noisy path): on spheres3d's validation queries
+    #: (100 x 20, N=64, 4k steps) 14.9 % against 8.6 % for x0 with the features (paired +6.3, +2.9
+    #: to +9.9; a second seed 15.0 %), where `fsdbench diagnose` shows the x0 network corrupting its
+    #: nearly clean input at low noise; on warehouse's (8k steps) 64.7 % against 63.5 %, within the
+    #: noise. The point mass keeps x0 with the features (RESULTS.md items 12, 36).
+    robot_model_defaults: dict = {"panda": {"target": "v", "pos_features": 0, "fourier_features": 0}}
+
     @classmethod
-    def model_config(cls, **overrides) -> FSDConfig:
-        return replace(FSDConfig(), **{**cls.model_overrides, **overrides})
+    def model_config(cls, robot_name: str | None = None, **overrides) -> FSDConfig:
+        """FSDConfig's defaults, then the robot's, then the variant's swapped part, then `overrides`."""
+        return replace(FSDConfig(), **{**cls.robot_model_defaults.get(robot_name, {}), **cls.model_overrides,
+                                       **overrides})
 
     @staticmethod
     def new_model(env, cfg: FSDConfig, N: int, scale: list[float] | None = None):
@@ -161,7 +171,7 @@ class FSDMPPlanner(LearnedPlanner):
 
         torch_setup()
         env = get_env(env_name)
-        cfg = cls.model_config(**model_overrides)
+        cfg = cls.model_config(env.robot_name, **model_overrides)
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed,
                                        **(train_overrides or {}))
         data = training_dataset(env_name, dataset_profile or profile, contexts, extra_data)
@@ -253,7 +263,7 @@ def _bench_model(cls, env, batch: int, N: int):
     """A freshly initialised model and a synthetic batch (for `fsdbench bench`)."""
     import torch
 
-    cfg = cls.model_config()
+    cfg = cls.model_config(env.robot_name)
     dof = env.robot.dof
     model = cls.new_model(env, cfg, N)
     g = torch.Generator().manual_seed(0)
