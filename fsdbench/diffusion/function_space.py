@@ -117,6 +117,11 @@ class FSDConfig:
             raise UserError(f"collision_loss_rollout needs target x0 (got '{self.target}'): the rollout "
                             "input has a data target x₀ but no consistent noise target")
 
+    @property
+    def needs_robot(self) -> bool:
+        """Whether a feature needs the robot's geometry (link frames or collision spheres)."""
+        return bool(self.cond_kinematics or self.clearance_scales)
+
     def prior(self) -> spectral.SpectralPrior:
         return spectral.SpectralPrior(K=self.modes, kappa=self.kappa, alpha=self.alpha, drift=self.drift,
                                       gamma=self.gamma, normalize=True, white=self.white)
@@ -142,7 +147,7 @@ class FunctionSpaceDiffusion(nn.Module):
             self.init_args["robot"] = robot
         self.cfg = FSDConfig(**config)
         self._robot = None  # one robot model for the features that need its geometry
-        if self.cfg.cond_kinematics or self.cfg.clearance_scales:
+        if self.cfg.needs_robot:
             from fsdbench.geometry.robots import make_robot
 
             if self.cfg.cond_kinematics and robot is None:

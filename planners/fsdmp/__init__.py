@@ -88,7 +88,7 @@ class FSDMPPlanner(LearnedPlanner):
         return FunctionSpaceDiffusion(env.robot.dof, asdict(cfg), env.robot.q_lower.tolist(),
                                       env.robot.q_upper.tolist(), scale, train_N=N,
                                       obstacles=training_obstacles(env) if cfg.clearance_scales else None,
-                                      robot=env.robot_name if cfg.cond_kinematics or cfg.clearance_scales else None)
+                                      robot=env.robot_name if cfg.needs_robot else None)
 
     #: guidance settings per environment on top of GuideConfig (tuned on that environment's validation
     #: queries, extra setting, N=64). dense2d (10 queries x 50 samples, 10k-step model): weight 1 / 2 /
