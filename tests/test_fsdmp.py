@@ -406,6 +406,42 @@ def test_compiled_training_step_matches_eager():
                            eager.eval().predict(b0, torch.full((16,), 0.5), q, -q, 50)[0])
 
 
+def test_bf16_training_precision_changes_only_the_training_network_products():
+    """`set_training_precision("bf16")` runs the network of gradient-taking training calls under
+    bfloat16 autocast: the loss and gradients stay float32 and agree with float32 training to
+    bfloat16 round-off (loss 2 % relative, the gradient direction cosine > 0.99); validation
+    (eval) and no-grad calls are bit-identical to a float32 model's."""
+    from fsdbench.diffusion.training import TrainConfig, prepare_model, resolve_precision
+
+    torch.manual_seed(0)
+    full, low = _model().train(), _model().train()
+    low.load_state_dict(full.state_dict())
+    low.set_training_precision("bf16")
+    b0, q = torch.randn(64, SMALL["modes"], 2) * 0.3, torch.rand(64, 2) * 2 - 1
+    out = []
+    for m in (full, low):
+        m.zero_grad()
+        loss = m.loss(b0, q, -q, generator=torch.Generator().manual_seed(0))
+        loss.backward()
+        out.append((loss.detach(), torch.cat([p.grad.flatten() for p in m.parameters()])))
+    (l_f, g_f), (l_b, g_b) = out
+    assert l_b.dtype == torch.float32 and g_b.dtype == torch.float32
+    assert float(l_b) == pytest.approx(float(l_f), rel=2e-2) and float(l_b) != float(l_f)
+    assert float(torch.nn.functional.cosine_similarity(g_f, g_b, dim=0)) > 0.99
+    t = torch.full((64,), 0.5)
+    with torch.no_grad():
+        assert torch.equal(low.predict(b0, t, q, -q, 50)[0], full.predict(b0, t, q, -q, 50)[0])
+    assert torch.equal(low.eval().predict(b0, t, q, -q, 50)[0], full.eval().predict(b0, t, q, -q, 50)[0])
+    # "auto" follows the CPU; a model that cannot lower its precision refuses an explicit bf16
+    native = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
+    assert resolve_precision("auto", full) == ("bf16" if native else "fp32")
+    assert prepare_model(_model(), TrainConfig(compile=False, precision="fp32")) == "fp32"
+    with pytest.raises(UserError, match="float32 only"):
+        resolve_precision("bf16", torch.nn.Linear(2, 2))
+    with pytest.raises(UserError, match="precision must be one of"):
+        resolve_precision("fp16", full)
+
+
 def test_a_failed_compile_falls_back_to_eager_with_a_warning(monkeypatch):
     """Where torch.compile cannot run (no C++ compiler), training goes on eager, saying so once."""
     def broken(fn, **kw):

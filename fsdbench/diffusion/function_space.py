@@ -158,6 +158,7 @@ class FunctionSpaceDiffusion(nn.Module):
         self.dof, self.train_N = dof, train_N
         self.train_cost = None  # TrajectoryCost of the training setting, for `collision_loss`
         self._compiled_predict = None  # set by `compile_training`
+        self._training_dtype = None  # set by `set_training_precision`: the network's autocast dtype
         self.prior = self.cfg.prior()
         K = self.cfg.modes
         if K > train_N - 2:
@@ -275,7 +276,13 @@ class FunctionSpaceDiffusion(nn.Module):
         ab = cosine_alpha_bar(t)
         a_k = self.prior.alpha_k(ab)[..., None]  # [B, K, 1]
         tau = spectral.grid(N, dtype=b_t.dtype)
-        out = self.net(self.net_input(b_t, q_s, q_g, tau), tau, self.condition(q_s, q_g, t))
+        inputs, cond = self.net_input(b_t, q_s, q_g, tau), self.condition(q_s, q_g, t)
+        low = self._training_dtype is not None and self.training and torch.is_grad_enabled()
+        # only the network's products in the lower precision (gradient-taking training calls); the
+        # inputs, the analysis of its output, the targets and the losses stay float32
+        with torch.autocast("cpu", dtype=self._training_dtype or torch.bfloat16, enabled=low):
+            out = self.net(inputs, tau, cond)
+        out = out.float()
         # the output is a function; its zero-end part's first K modes are the prediction
         out_b = spectral.dst_coeffs(out - endpoint_line(out, tau), self.cfg.modes)
         sa, s1 = a_k.sqrt(), (1 - a_k).sqrt()
@@ -314,6 +321,12 @@ class FunctionSpaceDiffusion(nn.Module):
         it compiles once; validation, the rollout's no-grad evaluation and sampling stay eager.
         Call it after any copy of the model (EMA)."""
         self._compiled_predict = torch.compile(self.predict, dynamic=False)
+
+    def set_training_precision(self, precision: str) -> None:
+        """"bf16": gradient-taking training calls run the network under bfloat16 autocast (its
+        matrix products in bfloat16 with float32 accumulation, the rest float32); "fp32": plain.
+        Validation, the rollout's no-grad evaluation and sampling always run float32."""
+        self._training_dtype = {"fp32": None, "bf16": torch.bfloat16}[precision]
 
     @property
     def training_compiled(self) -> bool:

@@ -48,6 +48,11 @@ class TrainConfig:
     # (results/RESULTS.md item 31), for a one-off compile of 10-60 s. Off in the smoke profile,
     # whose whole run is shorter than the compile.
     compile: bool = True
+    # "fp32" | "bf16" | "auto": the precision of the network's matrix products in training steps
+    # of models that offer it (`set_training_precision`; FSD-MP and its variants). "auto" is bf16
+    # where the CPU multiplies bfloat16 natively (AVX-512 BF16 or AMX: 2-3x the float32 GEMM rate),
+    # float32 elsewhere (emulated bfloat16 would be slower). See `resolve_precision`.
+    precision: str = "auto"
 
     @classmethod
     def for_profile(cls, profile: str, **overrides) -> TrainConfig:
@@ -83,10 +88,34 @@ def make_optimizer(model, cfg: TrainConfig):
     return torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=fused, foreach=not fused)
 
 
-def prepare_model(model, cfg: TrainConfig) -> None:
-    """The training-time set-up that `train` and `fsdbench bench` share; after the EMA copy."""
+PRECISIONS = ("fp32", "bf16", "auto")
+
+
+def resolve_precision(precision: str, model=None) -> str:
+    """The precision a training run uses: "auto" is "bf16" on a CPU with native bfloat16 products
+    for a model that can use them, else "fp32"; an explicit "bf16" for a model that cannot is an error."""
+    import torch
+
+    if precision not in PRECISIONS:
+        raise UserError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    offers = model is None or hasattr(model, "set_training_precision")
+    if precision == "auto":
+        native = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
+        return "bf16" if native and offers else "fp32"
+    if precision == "bf16" and not offers:
+        raise UserError(f"{type(model).__name__} trains in float32 only (precision=bf16 is for fsdmp and its variants)")
+    return precision
+
+
+def prepare_model(model, cfg: TrainConfig) -> str:
+    """The training-time set-up that `train` and `fsdbench bench` share; after the EMA copy.
+    Returns the precision the steps run at."""
+    precision = resolve_precision(cfg.precision, model)
+    if hasattr(model, "set_training_precision"):
+        model.set_training_precision(precision)
     if cfg.compile and hasattr(model, "compile_training"):
         model.compile_training()
+    return precision
 
 
 def train_step(model, opt, ema: EMA, batch: dict, generator, grad_clip: float, step: int) -> torch.Tensor:
@@ -133,7 +162,9 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
     log_path = run_dir / "log.jsonl"
     opt = make_optimizer(model, cfg)
     ema = EMA(model, cfg.ema_decay, cfg.ema_warmup)
-    prepare_model(model, cfg)
+    precision = history = prepare_model(model, cfg)
+    if console and precision != "fp32":
+        console.print(f"training steps run the network's products in {precision} (`--set precision=fp32`: float32)")
     if console and getattr(model, "training_compiled", False):
         console.print("training steps run through torch.compile: the first one compiles (10-60 s, once "
                       "per process; `--set compile=false` runs eager)")
@@ -155,6 +186,13 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
         ema.load_state_dict(ck["ema_state_dict"])
         opt.load_state_dict(ck["optimizer"])
         step, wall = ck["step"], ck.get("train_seconds", 0.0)
+        before = ck.get("training_precision", "fp32")  # checkpoints before the option trained float32
+        if precision not in before.split("+"):  # a resume on a CPU that "auto" resolves otherwise
+            if console:
+                console.print(f"[yellow]note:[/] {ckpt_path} trained at {before} so far; this run goes on at {precision}")
+            history = f"{before}+{precision}"
+        else:
+            history = before
     _drop_log_after(log_path, step)  # records of an interrupted run past its last checkpoint (or all)
     n = len(next(iter(train_data.values())))
     if n == 0:
@@ -165,7 +203,7 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
             "model_class": class_path(model), "init_args": model.init_args,
             "state_dict": model.state_dict(), "ema_state_dict": ema.state_dict(),
             "optimizer": opt.state_dict(), "step": step, "train_config": asdict(cfg),
-            "train_seconds": wall, "val_loss": val, **meta,
+            "train_seconds": wall, "val_loss": val, "training_precision": history, **meta,
         })
 
     def log(rec: dict):
@@ -201,7 +239,7 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
             rec = None
             if step % cfg.val_every == 0 or step == cfg.steps:
                 val = validation_loss(ema.model, val_data, cfg.seed)
-                rec = {"step": step, "loss": ema_loss, "val_loss": val, "train_seconds": wall}
+                rec = {"step": step, "loss": ema_loss, "val_loss": val, "train_seconds": wall, "precision": precision}
             if eval_hook is not None and cfg.eval_every and (step % cfg.eval_every == 0 or step == cfg.steps):
                 rec = dict(rec or {"step": step, "loss": ema_loss, "train_seconds": wall})
                 rec.update(eval_hook(step, ema.model))

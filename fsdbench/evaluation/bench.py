@@ -48,13 +48,15 @@ def cpu_description() -> dict:
         return parse_cpuinfo("")
 
 
-def gemm_peak_gflops(n: int = 2048, repeats: int = 5) -> float:
-    """Achieved fp32 GFLOP/s of one large square matrix product at the current thread count: the
-    machine's practical peak, against which a training step's GFLOP/s is judged. The same hardware
-    name can hide different cores (a cloud VM's "AMD EPYC" with or without AVX-512), so it is measured."""
+def gemm_peak_gflops(n: int = 2048, repeats: int = 5, dtype: str = "fp32") -> float:
+    """Achieved GFLOP/s of one large square matrix product (float32, or bfloat16 with `dtype="bf16"`)
+    at the current thread count: the machine's practical peak, against which a training step's
+    GFLOP/s is judged. The same hardware name can hide different cores (a cloud VM's "AMD EPYC" with
+    or without AVX-512), so it is measured."""
     import torch
 
-    a, b = torch.randn(n, n), torch.randn(n, n)
+    kind = {"fp32": torch.float32, "bf16": torch.bfloat16}[dtype]
+    a, b = torch.randn(n, n, dtype=kind), torch.randn(n, n, dtype=kind)
     return 2 * n ** 3 / _median_time(lambda: a @ b, repeats, warmup=2) / 1e9
 
 
@@ -74,9 +76,10 @@ def checker_throughput(env_name: str, repeats: int = 5) -> float:
 
 
 def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, repeats: int = 20,
-                  compile: bool = True) -> dict:
+                  compile: bool = True, precision: str = "auto") -> dict:
     """Median wall time of one training step (the training loop's own: forward, backward, clipping,
-    AdamW, EMA) and achieved GFLOP/s; `compile` as the training config's (the default: on)."""
+    AdamW, EMA) and achieved GFLOP/s; `compile` and `precision` as the training config's (the
+    defaults: on, "auto")."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -89,7 +92,7 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
     if not hasattr(cls, "bench_model"):
         raise UserError(f"{method} has no benchmark model")
     model, batch_data = cls.bench_model(env, batch, N)
-    cfg = TrainConfig(compile=compile)
+    cfg = TrainConfig(compile=compile, precision=precision)
     opt = make_optimizer(model, cfg)
     ema = EMA(model, cfg.ema_decay, warmup=0)
     g = torch.Generator().manual_seed(0)
@@ -100,10 +103,11 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
     with FlopCounterMode(display=False) as fc:  # counted eager: compiled kernels hide their ops
         step()
     flops = fc.get_total_flops()
-    prepare_model(model, cfg)  # as the training loop runs it (torch.compile; its compile is a warm-up)
+    # as the training loop runs it (torch.compile, whose compile is a warm-up; the precision)
+    used = prepare_model(model, cfg)
     t = _median_time(step, repeats, warmup=3)
     return {"step_ms": 1000 * t, "gflops": flops / t / 1e9, "params": sum(p.numel() for p in model.parameters()),
-            "compiled": bool(getattr(model, "training_compiled", False))}
+            "compiled": bool(getattr(model, "training_compiled", False)), "precision": used}
 
 
 def training_N(cls) -> int:
@@ -202,25 +206,34 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
 
     torch = torch_setup()
     say = console.print if console else print
+    from fsdbench.diffusion.training import resolve_precision
+
     cpu, peak = cpu_description(), gemm_peak_gflops()
-    say(f"fp32 GEMM peak: {peak:.1f} GFLOP/s")
+    peaks = {"fp32": peak}
+    if resolve_precision("auto") == "bf16":  # the precision "auto" trains at here
+        peaks["bf16"] = gemm_peak_gflops(dtype="bf16")
+    say("GEMM peak: " + ", ".join(f"{k} {v:.1f} GFLOP/s" for k, v in peaks.items()))
     lines = ["# Performance", "",
              f"Machine: {cpu['model']} ({cpu['simd']}), {os.cpu_count()} cores, "
              f"torch {torch.__version__}, {torch.get_num_threads()} threads; commit `{git_commit()}`; "
              f"{time.strftime('%Y-%m-%d %H:%M')}. Every figure is the median of repeated runs.", "",
              f"fp32 GEMM peak of this machine: {peak:.1f} GFLOP/s (a 2048 × 2048 matrix product at "
-             f"{torch.get_num_threads()} threads); figures from another day or machine compare only "
-             "through it.", "",
+             f"{torch.get_num_threads()} threads)"
+             + (f"; bf16: {peaks['bf16']:.1f} GFLOP/s" if "bf16" in peaks else "")
+             + "; figures from another day or machine compare only through it.", "",
              "Regenerate: `fsdbench bench`", "", "## Validity checker", "", "| env | configurations/s |", "|---|---|"]
     for env in ("simple2d", "dense2d", "spheres3d", "warehouse"):
         r = checker_throughput(env)
         say(f"checker {env}: {r:,.0f} configs/s")
         lines.append(f"| {env} | {r:,.0f} |")
     lines += ["", "## Training step (batch 128, at the method's training N)", "",
-              "As the training loop runs it (`TrainConfig.compile`: torch.compile where the model offers it); "
-              "`eager` is the same step uncompiled, for the methods that compile.", "",
-              "| method | env | N | params | compiled | step (ms) | GFLOP/s | % of GEMM peak | eager step (ms) |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "As the training loop runs it (`TrainConfig.compile`: torch.compile where the model offers it; "
+              "`TrainConfig.precision`: the network's products in bf16 where \"auto\" picks it); `eager` is the "
+              "same step uncompiled, for the methods that compile; `fp32` the same step at float32, for the "
+              "steps that run bf16. The % is of the GEMM peak of the step's precision.", "",
+              "| method | env | N | params | compiled | precision | step (ms) | GFLOP/s | % of GEMM peak "
+              "| eager step (ms) | fp32 step (ms) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     from fsdbench.registry import get_planner_class
 
     for m in methods:
@@ -232,11 +245,14 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
             repeats = 20 if N <= 64 else 3
             r = training_step(m, env, N=N, repeats=repeats)
             eager = training_step(m, env, N=N, repeats=repeats, compile=False)["step_ms"] if r["compiled"] else None
-            say(f"train step {m} {env} N={N}: {r['step_ms']:.1f} ms, {r['gflops']:.1f} GFLOP/s"
-                + (f" (eager {eager:.1f} ms)" if eager else ""))
+            fp32 = (training_step(m, env, N=N, repeats=repeats, precision="fp32")["step_ms"]
+                    if r["precision"] != "fp32" else None)
+            say(f"train step {m} {env} N={N}: {r['step_ms']:.1f} ms ({r['precision']}), {r['gflops']:.1f} GFLOP/s"
+                + (f" (eager {eager:.1f} ms)" if eager else "") + (f" (fp32 {fp32:.1f} ms)" if fp32 else ""))
             lines.append(f"| {m} | {env} | {N} | {r['params']:,} | {'yes' if r['compiled'] else 'no'} "
-                         f"| {r['step_ms']:.1f} | {r['gflops']:.1f} | {100 * r['gflops'] / peak:.0f} "
-                         f"| {'--' if eager is None else f'{eager:.1f}'} |")
+                         f"| {r['precision']} | {r['step_ms']:.1f} | {r['gflops']:.1f} "
+                         f"| {100 * r['gflops'] / peaks.get(r['precision'], peak):.0f} "
+                         f"| {'--' if eager is None else f'{eager:.1f}'} | {'--' if fp32 is None else f'{fp32:.1f}'} |")
     Ns = (32, 64, 128, 256, 512, 1024, 2048)
     lines += ["", f"## Planning time, 100 samples, {envs_2d} (seconds)", "",
               "| method | setting | " + " | ".join(f"N={n}" for n in Ns) + " |", "|---|---|" + "---|" * len(Ns)]
