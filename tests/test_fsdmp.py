@@ -123,6 +123,11 @@ def test_training_lowers_val_loss_and_resume_is_exact(smoke_simple2d, tmp_path, 
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=1e-6)
     log = [json.loads(line) for line in (tmp_path / "full/models/fsdmp/simple2d/log.jsonl").read_text().splitlines()]
     assert log[-1]["val_loss"] < log[0]["val_loss"], log
+    from fsdbench.diffusion.training import resolve_precision
+
+    # the checkpoint and the log say which precision the steps ran at ("auto": this CPU's)
+    assert runs["full"]["training_precision"] == runs["resumed"]["training_precision"] == resolve_precision("auto")
+    assert log[-1]["precision"] == resolve_precision("auto")
     # the same command on other data (here the first 3 contexts) refuses to resume that checkpoint
     with pytest.raises(UserError, match="was trained on .*this run's data are .*3ctx"):
         cls.train("simple2d", profile="smoke", steps=40, progress=False, contexts=3, **SMALL)

@@ -201,13 +201,12 @@ def dataset_throughput() -> dict:
 
 
 def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=None) -> Path:
+    from fsdbench.diffusion.training import resolve_precision
     from fsdbench.evaluation.plots import _mpl
     from fsdbench.runtime import git_commit, torch_setup
 
     torch = torch_setup()
     say = console.print if console else print
-    from fsdbench.diffusion.training import resolve_precision
-
     cpu, peak = cpu_description(), gemm_peak_gflops()
     peaks = {"fp32": peak}
     if resolve_precision("auto") == "bf16":  # the precision "auto" trains at here
