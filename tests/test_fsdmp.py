@@ -416,7 +416,7 @@ def test_bf16_training_precision_changes_only_the_training_network_products():
     bfloat16 autocast: the loss and gradients stay float32 and agree with float32 training to
     bfloat16 round-off (loss 2 % relative, the gradient direction cosine > 0.99); validation
     (eval) and no-grad calls are bit-identical to a float32 model's."""
-    from fsdbench.diffusion.training import TrainConfig, prepare_model, resolve_precision
+    from fsdbench.diffusion.training import TrainConfig, native_bf16, prepare_model, resolve_precision
 
     torch.manual_seed(0)
     full, low = _model().train(), _model().train()
@@ -438,8 +438,7 @@ def test_bf16_training_precision_changes_only_the_training_network_products():
         assert torch.equal(low.predict(b0, t, q, -q, 50)[0], full.predict(b0, t, q, -q, 50)[0])
     assert torch.equal(low.eval().predict(b0, t, q, -q, 50)[0], full.eval().predict(b0, t, q, -q, 50)[0])
     # "auto" follows the CPU; a model that cannot lower its precision refuses an explicit bf16
-    native = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
-    assert resolve_precision("auto", full) == ("bf16" if native else "fp32")
+    assert resolve_precision("auto", full) == ("bf16" if native_bf16() else "fp32")
     assert prepare_model(_model(), TrainConfig(compile=False, precision="fp32")) == "fp32"
     with pytest.raises(UserError, match="float32 only"):
         resolve_precision("bf16", torch.nn.Linear(2, 2))

@@ -158,7 +158,7 @@ class FunctionSpaceDiffusion(nn.Module):
         self.dof, self.train_N = dof, train_N
         self.train_cost = None  # TrajectoryCost of the training setting, for `collision_loss`
         self._compiled_predict = None  # set by `compile_training`
-        self._training_dtype = None  # set by `set_training_precision`: the network's autocast dtype
+        self._bf16_training = False  # set by `set_training_precision`
         self.prior = self.cfg.prior()
         K = self.cfg.modes
         if K > train_N - 2:
@@ -277,10 +277,10 @@ class FunctionSpaceDiffusion(nn.Module):
         a_k = self.prior.alpha_k(ab)[..., None]  # [B, K, 1]
         tau = spectral.grid(N, dtype=b_t.dtype)
         inputs, cond = self.net_input(b_t, q_s, q_g, tau), self.condition(q_s, q_g, t)
-        low = self._training_dtype is not None and self.training and torch.is_grad_enabled()
+        low = self._bf16_training and self.training and torch.is_grad_enabled()
         # only the network's products in the lower precision (gradient-taking training calls); the
         # inputs, the analysis of its output, the targets and the losses stay float32
-        with torch.autocast("cpu", dtype=self._training_dtype or torch.bfloat16, enabled=low):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=low):
             out = self.net(inputs, tau, cond)
         out = out.float()
         # the output is a function; its zero-end part's first K modes are the prediction
@@ -326,7 +326,9 @@ class FunctionSpaceDiffusion(nn.Module):
         """"bf16": gradient-taking training calls run the network under bfloat16 autocast (its
         matrix products in bfloat16 with float32 accumulation, the rest float32); "fp32": plain.
         Validation, the rollout's no-grad evaluation and sampling always run float32."""
-        self._training_dtype = {"fp32": None, "bf16": torch.bfloat16}[precision]
+        if precision not in ("fp32", "bf16"):
+            raise ValueError(f"precision must be fp32 or bf16, got {precision!r}")
+        self._bf16_training = precision == "bf16"
 
     @property
     def training_compiled(self) -> bool:

@@ -91,17 +91,21 @@ def make_optimizer(model, cfg: TrainConfig):
 PRECISIONS = ("fp32", "bf16", "auto")
 
 
+def native_bf16() -> bool:
+    """Whether this CPU multiplies bfloat16 natively (AVX-512 BF16 or AMX), where "auto" picks bf16."""
+    import torch
+
+    return torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
+
+
 def resolve_precision(precision: str, model=None) -> str:
     """The precision a training run uses: "auto" is "bf16" on a CPU with native bfloat16 products
     for a model that can use them, else "fp32"; an explicit "bf16" for a model that cannot is an error."""
-    import torch
-
     if precision not in PRECISIONS:
         raise UserError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     offers = model is None or hasattr(model, "set_training_precision")
     if precision == "auto":
-        native = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
-        return "bf16" if native and offers else "fp32"
+        return "bf16" if native_bf16() and offers else "fp32"
     if precision == "bf16" and not offers:
         raise UserError(f"{type(model).__name__} trains in float32 only (precision=bf16 is for fsdmp and its variants)")
     return precision
@@ -162,7 +166,7 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
     log_path = run_dir / "log.jsonl"
     opt = make_optimizer(model, cfg)
     ema = EMA(model, cfg.ema_decay, cfg.ema_warmup)
-    precision = history = prepare_model(model, cfg)
+    precision = history = prepare_model(model, cfg)  # history: every precision the checkpoint has seen
     if console and precision != "fp32":
         console.print(f"training steps run the network's products in {precision} (`--set precision=fp32`: float32)")
     if console and getattr(model, "training_compiled", False):
@@ -186,13 +190,11 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
         ema.load_state_dict(ck["ema_state_dict"])
         opt.load_state_dict(ck["optimizer"])
         step, wall = ck["step"], ck.get("train_seconds", 0.0)
-        before = ck.get("training_precision", "fp32")  # checkpoints before the option trained float32
-        if precision not in before.split("+"):  # a resume on a CPU that "auto" resolves otherwise
+        history = ck.get("training_precision", "fp32")  # checkpoints before the option trained float32
+        if precision not in history.split("+"):  # a resume on a CPU that "auto" resolves otherwise
             if console:
-                console.print(f"[yellow]note:[/] {ckpt_path} trained at {before} so far; this run goes on at {precision}")
-            history = f"{before}+{precision}"
-        else:
-            history = before
+                console.print(f"[yellow]note:[/] {ckpt_path} trained at {history} so far; this run goes on at {precision}")
+            history = f"{history}+{precision}"
     _drop_log_after(log_path, step)  # records of an interrupted run past its last checkpoint (or all)
     n = len(next(iter(train_data.values())))
     if n == 0:
