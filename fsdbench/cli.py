@@ -200,7 +200,6 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
             workdir: Path = WorkdirOpt):
     """Build (or resume) the expert dataset: RRTConnect paths refined by GPMP, validity-filtered."""
     _set_workdir(workdir)
-    from fsdbench.config import DatasetConfig
     from fsdbench.data import dataset as ds_mod
     from fsdbench.registry import parse_env_list
 
@@ -208,9 +207,8 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
     for name in parse_env_list(env):
         from fsdbench.registry import get_env
 
-        cfg = DatasetConfig.for_env(profile, get_env(name).robot_name, contexts=contexts,
-                                    per_context=per_context, seed=seed, clearance=clearance,
-                                    gpmp_clearance=gpmp_clearance)
+        cfg = get_env(name).dataset_config(profile, contexts=contexts, per_context=per_context, seed=seed,
+                                           clearance=clearance, gpmp_clearance=gpmp_clearance)
         root = ds_mod.dataset_dir(name, cfg)
         if not (stats or plot or export):
             ds_mod.build(name, cfg, workers=workers, shard=shard, console=console)
@@ -554,6 +552,10 @@ def table(which: str = typer.Option("all", "--which",
               None, "--endpoint-clearance",
               help="instead: each cell's valid rate split by whether both endpoints of a query lie more "
                    "than c beyond the collision radius ('far') or not ('near')"),
+          ablation_tag: list[str] = typer.Option(
+              None, "--ablation-tag",
+              help="ENV=TAG: Table II's rows of ENV from the variants' models tagged TAG (e.g. dense2d=set-...), "
+                   "for a half trained with other settings than the variants' current defaults"),
           workdir: Path = WorkdirOpt):
     """Table I (benchmark) and Table II (ablation) from the results store."""
     _set_workdir(workdir)
@@ -566,6 +568,7 @@ def table(which: str = typer.Option("all", "--which",
     if endpoint_clearance is not None and not 0.0 <= endpoint_clearance <= 0.5:
         raise UserError(f"--endpoint-clearance must lie in [0, 0.5], got {endpoint_clearance}")
     from fsdbench.evaluation.tables import (
+        ABL_ENVS,
         QUERY_SET_NOTES,
         endpoint_clearance_split,
         mixed_cells,
@@ -574,6 +577,12 @@ def table(which: str = typer.Option("all", "--which",
         to_markdown,
     )
 
+    tags = {}
+    for spec in ablation_tag or []:
+        env_name, sep, tag = spec.partition("=")
+        if not sep or env_name not in ABL_ENVS or not tag:
+            raise UserError(f"--ablation-tag wants ENV=TAG with ENV one of {', '.join(ABL_ENVS)} (got '{spec}')")
+        tags[env_name] = tag
     rows = select_queries(_store_rows(store), query_set, queries)
     for line in mixed_cells(rows):  # stderr, so the table on stdout stays clean
         typer.echo(f"warning: {line}; re-run `fsdbench eval` for that cell", err=True)
@@ -583,7 +592,7 @@ def table(which: str = typer.Option("all", "--which",
         split = endpoint_clearance_split(rows, endpoint_clearance)
         text = split.to_csv(index=False) if fmt == "csv" else to_markdown(split)
     else:
-        text = render(rows, which, fmt, vs_paper, note=QUERY_SET_NOTES[query_set])
+        text = render(rows, which, fmt, vs_paper, note=QUERY_SET_NOTES[query_set], ablation_tags=tags)
     if out:
         from fsdbench.data.storage import atomic_write_bytes
 

@@ -20,6 +20,9 @@ class Environment:
     fixed: ObstacleSet
     extra: ObstacleSet
     description: str = ""
+    #: per profile, DatasetConfig fields on top of the profile's own (`dataset_config`): what an
+    #: environment needs that its robot's defaults do not give it (dense2d's cpu profile: 1000 contexts)
+    dataset_defaults: dict = field(default_factory=dict, compare=False)
     _robot: list = field(default_factory=list, compare=False, repr=False)
 
     @property
@@ -33,6 +36,14 @@ class Environment:
     @property
     def dof(self) -> int:
         return self.robot.dof
+
+    def dataset_config(self, profile: str, **overrides):
+        """The expert-dataset config of `profile` for this environment: the robot's defaults, then
+        this environment's `dataset_defaults`, then `overrides` (None values are ignored)."""
+        from fsdbench.config import DatasetConfig
+
+        given = {k: v for k, v in overrides.items() if v is not None}
+        return DatasetConfig.for_env(profile, self.robot_name, **{**self.dataset_defaults.get(profile, {}), **given})
 
     def obstacles(self, setting: str) -> ObstacleSet:
         check_setting(setting)

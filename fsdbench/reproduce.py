@@ -35,7 +35,6 @@ PROFILES = {
 
 def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | None = None,
         workers: int = 1) -> None:
-    from fsdbench.config import DatasetConfig
     from fsdbench.data import dataset as ds_mod
     from fsdbench.evaluation.runner import EvalSpec
     from fsdbench.evaluation.runner import run as run_eval
@@ -61,7 +60,7 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
 
     for env_name in envs:
         env = get_env(env_name)
-        cfg = DatasetConfig.for_env(profile, env.robot_name)
+        cfg = env.dataset_config(profile)
         stage(f"dataset {env_name}",
               lambda env_name=env_name, cfg=cfg: ds_mod.build(env_name, cfg, workers=workers, console=console),
               f"fsdbench dataset --env {env_name} --profile {profile} --workers {workers}")

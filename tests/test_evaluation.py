@@ -178,6 +178,23 @@ def test_compare_table_puts_each_cell_next_to_the_paper():
     assert line["valid, ours [95 % CI] / paper"].startswith("90.0 [") and line["setting"] == "train (prior)"
 
 
+def test_ablation_tag_takes_one_half_of_table_two_from_tagged_models():
+    """--ablation-tag dense2d=T: dense2d's Table II cells from the variants' `@T` rows, warehouse's
+    from the untagged ones; without it the tagged rows stay out of Table II."""
+    recs = [dict(env=env, setting="train", method=method, N=64, query=q, success=1.0, valid=valid, samples=10,
+                 plan_seconds=0.1)
+            for q in range(4) for env, method, valid in (("dense2d", "fsdmp@set-old", 0.5), ("dense2d", "fsdmp", 0.9),
+                                                         ("warehouse", "fsdmp", 0.7))]
+    rows = pd.DataFrame(recs)
+    plain = render(rows, "ablation", "md")
+    tagged = render(rows, "ablation", "md", ablation_tags={"dense2d": "set-old"})
+    fsd = lambda md: next(line for line in md.splitlines() if line.startswith("| FSD-MP |"))  # noqa: E731
+    assert fsd(plain).split(" | ")[2] == "90.0" and fsd(tagged).split(" | ")[2] == "50.0"
+    assert fsd(tagged).split(" | ")[7] == "70.0" and "models tagged `set-old`" in tagged
+    long = render(rows, "ablation", "csv", ablation_tags={"dense2d": "set-old"})
+    assert "fsdmp@set-old" in long and "dense2d,fsdmp,train" not in long
+
+
 def test_tables_from_hand_made_store():
     rows = _hand_rows()
     agg = aggregate(rows)

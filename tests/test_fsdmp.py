@@ -609,6 +609,41 @@ def test_model_defaults_per_robot_under_every_variant():
         assert cls.model_config("panda", target="x0").target == "x0"
 
 
+def test_cpu_profile_recipes_per_point_mass_environment_under_every_variant():
+    """At the cpu profile simple2d and dense2d train their recipes (collision term, width 128; dense2d
+    with rollout inputs, on 1,000 contexts), every variant on top of its swapped part; smoke and paper
+    keep FSDConfig's defaults, the Panda has no recipe, and --set / --steps win over a recipe."""
+    from fsdbench.diffusion.training import TrainConfig
+
+    for name, swapped in (("fsdmp", {}), ("fsdmp-white", {"white": True}), ("fsdmp-unet", {"backbone": "unet"})):
+        cls = get_planner_class(name)
+        simple = cls.model_config("pointmass", "simple2d", "cpu")
+        dense = cls.model_config("pointmass", "dense2d", "cpu")
+        assert simple == replace(FSDConfig(), collision_loss=10.0, width=128, **swapped)
+        assert dense == replace(FSDConfig(), collision_loss=10.0, collision_loss_rollout=0.2, width=128, **swapped)
+        for profile in ("smoke", "paper"):
+            assert cls.model_config("pointmass", "dense2d", profile) == replace(FSDConfig(), **swapped)
+        assert cls.model_config("panda", "spheres3d", "cpu") == cls.model_config("panda")
+        assert cls.model_config("pointmass", "simple2d", "cpu", width=64, collision_loss=0.0) == \
+            replace(FSDConfig(), **swapped)
+    cls = get_planner_class("fsdmp")
+    assert [cls.recipe(e, "cpu").get("steps") for e in ("simple2d", "dense2d", "warehouse")] == [15_000, 20_000, None]
+    assert TrainConfig.for_profile("cpu").steps == 20_000  # the environments without a recipe
+    # the training-time cost of the collision term comes with every new model whose loss has one
+    model = cls.new_model(get_env("simple2d"), cls.model_config("pointmass", "simple2d", "cpu"), 64)
+    assert model.train_cost is not None and model.train_cost.env.name == "simple2d"
+    assert cls.new_model(get_env("simple2d"), FSDConfig(), 64).train_cost is None
+    # dense2d's cpu dataset has twice the reference's contexts, with the same content key
+    from fsdbench.config import DatasetConfig
+    from fsdbench.data import dataset as ds
+
+    dense = get_env("dense2d")
+    assert dense.dataset_config("cpu").contexts == 1000
+    assert dense.dataset_config("cpu", contexts=300, per_context=None).contexts == 300
+    assert dense.dataset_config("paper").contexts == 500 and get_env("simple2d").dataset_config("cpu").contexts == 500
+    assert ds.config_key(dense.dataset_config("cpu")) == ds.config_key(DatasetConfig.for_env("cpu", "pointmass"))
+
+
 def test_unet_ablation_has_a_comparable_parameter_count():
     """The paper's UNet ablation swaps the backbone at a comparable size (within 20 % here)."""
     n = {}

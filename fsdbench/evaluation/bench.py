@@ -76,10 +76,11 @@ def checker_throughput(env_name: str, repeats: int = 5) -> float:
 
 
 def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, repeats: int = 20,
-                  compile: bool = True, precision: str = "auto") -> dict:
+                  compile: bool = True, precision: str = "auto", profile: str | None = None) -> dict:
     """Median wall time of one training step (the training loop's own: forward, backward, clipping,
     AdamW, EMA) and achieved GFLOP/s; `compile` and `precision` as the training config's (the
-    defaults: on, "auto")."""
+    defaults: on, "auto"); `profile` picks the model of a planner whose architecture depends on it
+    (FSD-MP's per-environment cpu recipes; None = the planner's bench default, the cpu profile)."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -91,7 +92,7 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
     cls = get_planner_class(method)
     if not hasattr(cls, "bench_model"):
         raise UserError(f"{method} has no benchmark model")
-    model, batch_data = cls.bench_model(env, batch, N)
+    model, batch_data = cls.bench_model(env, batch, N, **({"profile": profile} if profile else {}))
     cfg = TrainConfig(compile=compile, precision=precision)
     opt = make_optimizer(model, cfg)
     ema = EMA(model, cfg.ema_decay, warmup=0)
@@ -229,7 +230,9 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
               "As the training loop runs it (`TrainConfig.compile`: torch.compile where the model offers it; "
               "`TrainConfig.precision`: the network's products in bf16 where \"auto\" picks it); `eager` is the "
               "same step uncompiled, for the methods that compile; `fp32` the same step at float32, for the "
-              "steps that run bf16. The % is of the GEMM peak of the step's precision.", "",
+              "steps that run bf16. The % is of the GEMM peak of the step's precision. Each method's model is its "
+              "cpu profile's for that environment; `(paper profile)` is FSD-MP at the paper's width and loss, "
+              "where its cpu recipe differs (`FSDMPPlanner.profile_env_recipes`).", "",
               "| method | env | N | params | compiled | precision | step (ms) | GFLOP/s | % of GEMM peak "
               "| eager step (ms) | fp32 step (ms) |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -240,15 +243,22 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
         if not hasattr(cls, "bench_model"):
             continue
         N = training_N(cls)
-        for env in (envs_2d, "spheres3d"):
+        # a planner whose cpu profile trains another model on this environment than its paper
+        # profile does (FSD-MP's recipes) gets a row for each
+        runs = [(env, None) for env in (envs_2d, "spheres3d")]
+        if getattr(cls, "recipe", None) and cls.recipe(envs_2d, "cpu"):
+            runs.insert(1, (envs_2d, "paper"))
+        for env, profile in runs:
             repeats = 20 if N <= 64 else 3
-            r = training_step(m, env, N=N, repeats=repeats)
-            eager = training_step(m, env, N=N, repeats=repeats, compile=False)["step_ms"] if r["compiled"] else None
-            fp32 = (training_step(m, env, N=N, repeats=repeats, precision="fp32")["step_ms"]
-                    if r["precision"] != "fp32" else None)
-            say(f"train step {m} {env} N={N}: {r['step_ms']:.1f} ms ({r['precision']}), {r['gflops']:.1f} GFLOP/s"
+            kw = {"N": N, "repeats": repeats, "profile": profile}
+            r = training_step(m, env, **kw)
+            eager = training_step(m, env, compile=False, **kw)["step_ms"] if r["compiled"] else None
+            fp32 = training_step(m, env, precision="fp32", **kw)["step_ms"] if r["precision"] != "fp32" else None
+            label = f"{m} ({profile} profile)" if profile else m
+            say(f"train step {label} {env} N={N}: {r['step_ms']:.1f} ms ({r['precision']}), "
+                f"{r['gflops']:.1f} GFLOP/s"
                 + (f" (eager {eager:.1f} ms)" if eager else "") + (f" (fp32 {fp32:.1f} ms)" if fp32 else ""))
-            lines.append(f"| {m} | {env} | {N} | {r['params']:,} | {'yes' if r['compiled'] else 'no'} "
+            lines.append(f"| {label} | {env} | {N} | {r['params']:,} | {'yes' if r['compiled'] else 'no'} "
                          f"| {r['precision']} | {r['step_ms']:.1f} | {r['gflops']:.1f} "
                          f"| {100 * r['gflops'] / peaks.get(r['precision'], peak):.0f} "
                          f"| {'--' if eager is None else f'{eager:.1f}'} | {'--' if fp32 is None else f'{fp32:.1f}'} |")

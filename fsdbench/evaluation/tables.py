@@ -122,14 +122,21 @@ def benchmark_table(agg: pd.DataFrame, vs_paper: bool = False) -> pd.DataFrame:
     return pd.DataFrame(recs)
 
 
-def ablation_table(agg: pd.DataFrame, vs_paper: bool = False) -> pd.DataFrame:
+def ablation_method(method: str, env: str, tags: dict[str, str] | None = None) -> str:
+    """The stored name of an ablation row: the variant itself, or its model tagged `tags[env]`
+    (a Table II half trained with other settings than the variants' current defaults)."""
+    return f"{method}@{tags[env]}" if tags and env in tags else method
+
+
+def ablation_table(agg: pd.DataFrame, vs_paper: bool = False, tags: dict[str, str] | None = None) -> pd.DataFrame:
     paper = paper_tables()[1] if vs_paper else None
     recs = []
     for method in ABL_METHODS:
         rec = {"Method": METHOD_TITLES[method]}
         for env in ABL_ENVS:
             for N in ABL_N:
-                rec[f"{ENV_TITLES[env]} N={N}"] = _cell(agg, env, method, "train", N, "valid", paper)
+                rec[f"{ENV_TITLES[env]} N={N}"] = _cell(agg, env, ablation_method(method, env, tags), "train", N,
+                                                        "valid", paper)
         recs.append(rec)
     return pd.DataFrame(recs)
 
@@ -159,12 +166,13 @@ def compare_table(agg: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(recs)
 
 
-def long_csv(agg: pd.DataFrame, which: str) -> pd.DataFrame:
+def long_csv(agg: pd.DataFrame, which: str, tags: dict[str, str] | None = None) -> pd.DataFrame:
     """The machine-readable form: env,method,setting,N,success,valid,queries,samples (+ intervals)."""
     if not len(agg):
         return agg
     if which == "ablation":
-        agg = agg[agg.method.isin(ABL_METHODS) & agg.env.isin(ABL_ENVS) & (agg.setting == "train")]
+        wanted = {(env, ablation_method(m, env, tags)) for env in ABL_ENVS for m in ABL_METHODS}
+        agg = agg[np.array([(e, m) in wanted for e, m in zip(agg.env, agg.method, strict=True)]) & (agg.setting == "train")]
     elif which == "benchmark":
         agg = agg[agg.method.isin(bench_methods(agg))]
     cols = ["env", "method", "setting", "N", "success", "valid", "queries", "samples",
@@ -219,18 +227,22 @@ def select_queries(rows: pd.DataFrame, query_set: str = "reference", queries: in
 
 
 def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bool = False,
-           queries: int | None = None, note: str = "") -> str:
+           queries: int | None = None, note: str = "", ablation_tags: dict[str, str] | None = None) -> str:
     """The tables as text, from the first `queries` queries of every cell (see `first_queries`);
-    `note` is a line under the Markdown titles (e.g. which query set)."""
+    `note` is a line under the Markdown titles (e.g. which query set); `ablation_tags` takes Table
+    II's rows of an environment from its models of that tag (`ablation_method`)."""
+    if ablation_tags:
+        tagged = "; ".join(f"{ENV_TITLES[e]}: the variants' models tagged `{t}`" for e, t in ablation_tags.items())
+        note = f"{note}\n\n{tagged}." if note else f"{tagged}."
     agg = aggregate(first_queries(rows, queries))
     if which == "compare":
         return to_markdown(compare_table(agg))
     parts = []
     for w in (["benchmark", "ablation"] if which == "all" else [which]):
         if fmt == "csv":
-            parts.append(long_csv(agg, w).to_csv(index=False))
+            parts.append(long_csv(agg, w, ablation_tags).to_csv(index=False))
             continue
-        df = benchmark_table(agg, vs_paper) if w == "benchmark" else ablation_table(agg, vs_paper)
+        df = benchmark_table(agg, vs_paper) if w == "benchmark" else ablation_table(agg, vs_paper, ablation_tags)
         title = ("Table I: success / valid rate (%) per environment, method, setting and N"
                  if w == "benchmark" else "Table II: valid rate (%) across N, prior only")
         if fmt == "latex":

@@ -74,21 +74,53 @@ class FSDMPPlanner(LearnedPlanner):
     #: noise. The point mass keeps x0 with the features (RESULTS.md items 12, 36).
     robot_model_defaults: dict = {"panda": {"target": "v", "pos_features": 0, "fourier_features": 0}}
 
+    #: the cpu profile's recipe per point-mass environment, on top of the robot's defaults: the model
+    #: settings and training steps that reach issue 4's prior bars (98 % simple2d, 95 % dense2d, valid
+    #: at N=64) within its 2-hour training budget on two cores. Each was the best of its environment's
+    #: probes on the validation queries (results/RESULTS.md items 26-30): a collision term in the
+    #: loss (x̂₀'s collision hinge on the training obstacles, weight 10), width 128, and on dense2d the
+    #: rollout inputs and 1,000 contexts (`Environment.dataset_defaults`). Evaluation queries, 50 x 100,
+    #: prior: simple2d 98.6 % against 71.8 % with the plain x0 loss (RESULTS.md item 38), dense2d
+    #: 97.7 % against 42.6 % (item 30). The `smoke` and `paper` profiles keep FSDConfig's defaults
+    #: (the paper's network width and a loss without the collision term); `--set` overrides a recipe,
+    #: e.g. `--set collision_loss=0 --set width=64` rebuilds the earlier default.
+    profile_env_recipes: dict = {
+        "cpu": {
+            "simple2d": {"model": {"collision_loss": 10.0, "width": 128}, "steps": 15_000},
+            "dense2d": {"model": {"collision_loss": 10.0, "collision_loss_rollout": 0.2, "width": 128},
+                        "steps": 20_000},
+        },
+    }
+
     @classmethod
-    def model_config(cls, robot_name: str | None = None, **overrides) -> FSDConfig:
-        """FSDConfig's defaults, then the robot's, then the variant's swapped part, then `overrides`."""
-        return replace(FSDConfig(), **{**cls.robot_model_defaults.get(robot_name, {}), **cls.model_overrides,
+    def recipe(cls, env_name: str | None, profile: str | None) -> dict:
+        """The `profile_env_recipes` entry of (profile, environment), or an empty one."""
+        return cls.profile_env_recipes.get(profile, {}).get(env_name, {})
+
+    @classmethod
+    def model_config(cls, robot_name: str | None = None, env_name: str | None = None, profile: str | None = None,
+                     **overrides) -> FSDConfig:
+        """FSDConfig's defaults, then the robot's, then the (profile, environment) recipe's, then the
+        variant's swapped part, then `overrides`."""
+        return replace(FSDConfig(), **{**cls.robot_model_defaults.get(robot_name, {}),
+                                       **cls.recipe(env_name, profile).get("model", {}), **cls.model_overrides,
                                        **overrides})
 
     @staticmethod
     def new_model(env, cfg: FSDConfig, N: int, scale: list[float] | None = None):
-        """A freshly initialised FunctionSpaceDiffusion for `env` (training and `fsdbench bench`)."""
+        """A freshly initialised FunctionSpaceDiffusion for `env` (training and `fsdbench bench`),
+        with the training setting's cost attached where its loss has a collision term."""
         from fsdbench.diffusion.function_space import FunctionSpaceDiffusion
 
-        return FunctionSpaceDiffusion(env.robot.dof, asdict(cfg), env.robot.q_lower.tolist(),
-                                      env.robot.q_upper.tolist(), scale, train_N=N,
-                                      obstacles=training_obstacles(env) if cfg.clearance_scales else None,
-                                      robot=env.robot_name if cfg.needs_robot else None)
+        model = FunctionSpaceDiffusion(env.robot.dof, asdict(cfg), env.robot.q_lower.tolist(),
+                                       env.robot.q_upper.tolist(), scale, train_N=N,
+                                       obstacles=training_obstacles(env) if cfg.clearance_scales else None,
+                                       robot=env.robot_name if cfg.needs_robot else None)
+        if cfg.collision_loss:
+            from fsdbench.diffusion.guidance import TrajectoryCost
+
+            model.train_cost = TrajectoryCost(env, "train", cfg.collision_loss_margin)
+        return model
 
     #: guidance settings per environment on top of GuideConfig (tuned on that environment's validation
     #: queries, extra setting, N=64). dense2d (10 queries x 50 samples, 10k-step model): weight 1 / 2 /
@@ -171,7 +203,8 @@ class FSDMPPlanner(LearnedPlanner):
 
         torch_setup()
         env = get_env(env_name)
-        cfg = cls.model_config(env.robot_name, **model_overrides)
+        cfg = cls.model_config(env.robot_name, env_name, profile, **model_overrides)
+        steps = cls.recipe(env_name, profile).get("steps") if steps is None else steps
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed,
                                        **(train_overrides or {}))
         data = training_dataset(env_name, dataset_profile or profile, contexts, extra_data)
@@ -184,10 +217,6 @@ class FSDMPPlanner(LearnedPlanner):
         scale = FunctionSpaceDiffusion.fit_scale(b_raw, prior)
         torch.manual_seed(tcfg.seed)  # the initial weights depend on the seed only
         model = cls.new_model(env, cfg, N, scale.tolist())
-        if cfg.collision_loss:
-            from fsdbench.diffusion.guidance import TrajectoryCost
-
-            model.train_cost = TrajectoryCost(env, "train", cfg.collision_loss_margin)
         full = {"b0": b_raw / scale, "q_s": q_s, "q_g": q_g}
         train_data, val_data = split_train_val(full, data.context, tcfg.seed)
         default_reverse, default_segments = cls.augmentation.get(env.robot_name, (False, 0))
@@ -259,11 +288,12 @@ def valid_splices(env, model, paths: np.ndarray, per_path: int, rng: np.random.G
     return cand[keep]
 
 
-def _bench_model(cls, env, batch: int, N: int):
-    """A freshly initialised model and a synthetic batch (for `fsdbench bench`)."""
+def _bench_model(cls, env, batch: int, N: int, profile: str = "cpu"):
+    """A freshly initialised model of `profile`'s recipe for `env` and a synthetic batch (for
+    `fsdbench bench`)."""
     import torch
 
-    cfg = cls.model_config(env.robot_name)
+    cfg = cls.model_config(env.robot_name, env.name, profile)
     dof = env.robot.dof
     model = cls.new_model(env, cfg, N)
     g = torch.Generator().manual_seed(0)
