@@ -537,6 +537,25 @@ def merge(into: Path = typer.Option(Path("results/per_query.csv"), "--into", hel
     _console().print(f"merged {st.root} into {into}: {replaced} rows replaced, {total} rows")
 
 
+AblationTagOpt = typer.Option(
+    None, "--ablation-tag",
+    help="ENV=TAG: Table II's rows of ENV from the variants' models tagged TAG (e.g. dense2d=set-...), "
+         "for a half trained with other settings than the variants' current defaults")
+
+
+def _ablation_tags(specs: list[str] | None) -> dict[str, str]:
+    """`["dense2d=set-x"]` -> {"dense2d": "set-x"}; a bad spec is a UserError."""
+    from fsdbench.evaluation.tables import ABL_ENVS
+
+    tags = {}
+    for spec in specs or []:
+        env_name, sep, tag = spec.partition("=")
+        if not sep or env_name not in ABL_ENVS or not tag:
+            raise UserError(f"--ablation-tag wants ENV=TAG with ENV one of {', '.join(ABL_ENVS)} (got '{spec}')")
+        tags[env_name] = tag
+    return tags
+
+
 @app.command()
 def table(which: str = typer.Option("all", "--which",
                                     help="benchmark | ablation | all | compare (one line per Table I cell, "
@@ -552,10 +571,7 @@ def table(which: str = typer.Option("all", "--which",
               None, "--endpoint-clearance",
               help="instead: each cell's valid rate split by whether both endpoints of a query lie more "
                    "than c beyond the collision radius ('far') or not ('near')"),
-          ablation_tag: list[str] = typer.Option(
-              None, "--ablation-tag",
-              help="ENV=TAG: Table II's rows of ENV from the variants' models tagged TAG (e.g. dense2d=set-...), "
-                   "for a half trained with other settings than the variants' current defaults"),
+          ablation_tag: list[str] = AblationTagOpt,
           workdir: Path = WorkdirOpt):
     """Table I (benchmark) and Table II (ablation) from the results store."""
     _set_workdir(workdir)
@@ -568,7 +584,6 @@ def table(which: str = typer.Option("all", "--which",
     if endpoint_clearance is not None and not 0.0 <= endpoint_clearance <= 0.5:
         raise UserError(f"--endpoint-clearance must lie in [0, 0.5], got {endpoint_clearance}")
     from fsdbench.evaluation.tables import (
-        ABL_ENVS,
         QUERY_SET_NOTES,
         endpoint_clearance_split,
         mixed_cells,
@@ -577,12 +592,7 @@ def table(which: str = typer.Option("all", "--which",
         to_markdown,
     )
 
-    tags = {}
-    for spec in ablation_tag or []:
-        env_name, sep, tag = spec.partition("=")
-        if not sep or env_name not in ABL_ENVS or not tag:
-            raise UserError(f"--ablation-tag wants ENV=TAG with ENV one of {', '.join(ABL_ENVS)} (got '{spec}')")
-        tags[env_name] = tag
+    tags = _ablation_tags(ablation_tag)
     rows = select_queries(_store_rows(store), query_set, queries)
     for line in mixed_cells(rows):  # stderr, so the table on stdout stays clean
         typer.echo(f"warning: {line}; re-run `fsdbench eval` for that cell", err=True)
@@ -626,7 +636,7 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
          out: Path = typer.Option(Path("results/figures"), "--out", help="output folder"),
          store: Path = typer.Option(None, "--store"), samples: int = typer.Option(20, "--samples"),
          n_queries: int = typer.Option(None, "--queries", help="ablation: only the first Q queries of the set"),
-         query_set: str = QuerySetOpt,
+         query_set: str = QuerySetOpt, ablation_tag: list[str] = AblationTagOpt,
          workdir: Path = WorkdirOpt):
     """Figures: cross-resolution samples, per-environment samples, ablation valid-vs-N, learning curves."""
     _set_workdir(workdir)
@@ -639,6 +649,7 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
     valid = ("cross-resolution", "samples", "ablation", "curves", "all")
     if what not in valid:
         raise UserError(f"unknown figure '{what}'; valid: {', '.join(valid)}")
+    tags = _ablation_tags(ablation_tag)
     out.mkdir(parents=True, exist_ok=True)
     console = _console()
     e = get_env(env)
@@ -656,11 +667,17 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
             out / f"samples_{method}_{env}.png", dpi=110)
         console.print(f"wrote {out / f'samples_{method}_{env}.png'}")
     if what in ("ablation", "all"):
-        from fsdbench.evaluation.tables import ABL_METHODS, METHOD_TITLES, select_queries, valid_rate_curve
+        from fsdbench.evaluation.tables import (
+            ABL_METHODS,
+            METHOD_TITLES,
+            ablation_method,
+            select_queries,
+            valid_rate_curve,
+        )
 
         rows = select_queries(_store_rows(store), query_set, n_queries)
         if len(rows):
-            curves = {METHOD_TITLES[m]: valid_rate_curve(rows, env, m) for m in ABL_METHODS}
+            curves = {METHOD_TITLES[m]: valid_rate_curve(rows, env, ablation_method(m, env, tags)) for m in ABL_METHODS}
             plots.valid_vs_N_figure(curves, f"{env}: valid rate vs N (prior only)").savefig(
                 out / f"ablation_{env}.png", dpi=110)
             console.print(f"wrote {out / f'ablation_{env}.png'}")

@@ -77,6 +77,7 @@ COMMANDS: dict[str, tuple[list[str], bool]] = {
     "train-extra-data-not-taken": (["train", "mpd", "--env", "simple2d", "--extra-data", "x"], False),
     "train-extra-data-missing": (["train", "fsdmp", "--env", "simple2d", "--extra-data", "nope"], False),
     "distill-bad-queries": (["distill", "--env", "simple2d", "--queries", "0"], False),
+    "table-bad-ablation-tag": (["table", "--which", "ablation", "--ablation-tag", "simple2d=set-x"], False),
     "plan-fsdmp-no-model": (["plan", "--method", "fsdmp", "--env", "simple2d", "--query", "0"], False),
     "unknown-option": (["envs", "--bogus"], False),
     "plugin-envs": (["envs"], True),
@@ -349,6 +350,7 @@ def test_unknown_env_lists_valid_names(cli):
         ("train-extra-data-not-taken", "takes no --extra-data"),
         ("train-extra-data-missing", "no such distilled dataset"),
         ("distill-bad-queries", "--queries must be at least 1"),
+        ("table-bad-ablation-tag", "ENV one of dense2d, warehouse"),
     ],
 )
 def test_bad_input(cli, name, expect):
