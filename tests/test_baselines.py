@@ -218,9 +218,9 @@ def test_bench_training_step_runs_for_each_learned_planner(method):
 
     r = training_step(method, "simple2d", batch=4, repeats=1)
     assert r["params"] > 0 and r["step_ms"] > 0 and r["gflops"] > 0
-    if method == "fsdmp":  # the cpu recipe's width-128 model, and the paper profile's width-64 one beside it
+    if method == "fsdmp":  # the cpu recipe's model (64 Fourier features), and the paper profile's beside it
         paper = training_step(method, "simple2d", batch=4, repeats=1, compile=False, profile="paper")
-        assert (r["params"], paper["params"]) == (2_382_978, 668_674)
+        assert (r["params"], paper["params"]) == (660_482, 668_674)
 
 
 def test_bench_names_the_cpu_and_its_widest_vector_unit():

@@ -610,8 +610,8 @@ def test_model_defaults_per_robot_under_every_variant():
 
 
 def test_cpu_profile_recipes_per_point_mass_environment_under_every_variant():
-    """At the cpu profile simple2d and dense2d train their recipes (collision term, width 128; dense2d
-    with rollout inputs, on 1,000 contexts), every variant on top of its swapped part; smoke and paper
+    """At the cpu profile simple2d and dense2d train their recipes (collision term; simple2d with 64
+    Fourier features, dense2d at width 128 with rollout inputs, on 1,000 contexts), every variant on top of its swapped part; smoke and paper
     keep FSDConfig's defaults, the Panda has no recipe, and --set / --steps win over a recipe."""
     from fsdbench.diffusion.training import TrainConfig
 
@@ -619,15 +619,15 @@ def test_cpu_profile_recipes_per_point_mass_environment_under_every_variant():
         cls = get_planner_class(name)
         simple = cls.model_config("pointmass", "simple2d", "cpu")
         dense = cls.model_config("pointmass", "dense2d", "cpu")
-        assert simple == replace(FSDConfig(), collision_loss=10.0, width=128, **swapped)
+        assert simple == replace(FSDConfig(), collision_loss=10.0, fourier_features=64, **swapped)
         assert dense == replace(FSDConfig(), collision_loss=10.0, collision_loss_rollout=0.2, width=128, **swapped)
         for profile in ("smoke", "paper"):
             assert cls.model_config("pointmass", "dense2d", profile) == replace(FSDConfig(), **swapped)
         assert cls.model_config("panda", "spheres3d", "cpu") == cls.model_config("panda")
-        assert cls.model_config("pointmass", "simple2d", "cpu", width=64, collision_loss=0.0) == \
+        assert cls.model_config("pointmass", "simple2d", "cpu", fourier_features=128, collision_loss=0.0) == \
             replace(FSDConfig(), **swapped)
     cls = get_planner_class("fsdmp")
-    assert [cls.recipe(e, "cpu").get("steps") for e in ("simple2d", "dense2d", "warehouse")] == [15_000, 20_000, None]
+    assert [cls.recipe(e, "cpu").get("steps") for e in ("simple2d", "dense2d", "warehouse")] == [30_000, 20_000, None]
     assert TrainConfig.for_profile("cpu").steps == 20_000  # the environments without a recipe
     # the training-time cost of the collision term comes with every new model whose loss has one
     model = cls.new_model(get_env("simple2d"), cls.model_config("pointmass", "simple2d", "cpu"), 64)

@@ -231,7 +231,7 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
               "`TrainConfig.precision`: the network's products in bf16 where \"auto\" picks it); `eager` is the "
               "same step uncompiled, for the methods that compile; `fp32` the same step at float32, for the "
               "steps that run bf16. The % is of the GEMM peak of the step's precision. Each method's model is its "
-              "cpu profile's for that environment; `(paper profile)` is FSD-MP at the paper's width and loss, "
+              "cpu profile's for that environment; `(paper profile)` is FSD-MP with the paper's network and loss, "
               "where its cpu recipe differs (`FSDMPPlanner.profile_env_recipes`).", "",
               "| method | env | N | params | compiled | precision | step (ms) | GFLOP/s | % of GEMM peak "
               "| eager step (ms) | fp32 step (ms) |",
@@ -244,10 +244,14 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
             continue
         N = training_N(cls)
         # a planner whose cpu profile trains another model on this environment than its paper
-        # profile does (FSD-MP's recipes) gets a row for each
+        # profile does (FSD-MP's recipes) gets a row for each, and dense2d its own row where its
+        # recipe's model differs from this environment's
         runs = [(env, None) for env in (envs_2d, "spheres3d")]
-        if getattr(cls, "recipe", None) and cls.recipe(envs_2d, "cpu"):
+        recipe = getattr(cls, "recipe", None)
+        if recipe and recipe(envs_2d, "cpu"):
             runs.insert(1, (envs_2d, "paper"))
+        if recipe and envs_2d != "dense2d" and recipe("dense2d", "cpu").get("model") != recipe(envs_2d, "cpu").get("model"):
+            runs.insert(1, ("dense2d", None))
         for env, profile in runs:
             repeats = 20 if N <= 64 else 3
             kw = {"N": N, "repeats": repeats, "profile": profile}

@@ -76,17 +76,21 @@ class FSDMPPlanner(LearnedPlanner):
 
     #: the cpu profile's recipe per point-mass environment, on top of the robot's defaults: the model
     #: settings and training steps that reach issue 4's prior bars (98 % simple2d, 95 % dense2d, valid
-    #: at N=64) within its 2-hour training budget on two cores. Each was the best of its environment's
-    #: probes on the validation queries (results/RESULTS.md items 26-30): a collision term in the
-    #: loss (x̂₀'s collision hinge on the training obstacles, weight 10), width 128, and on dense2d the
-    #: rollout inputs and 1,000 contexts (`Environment.dataset_defaults`). Evaluation queries, 50 x 100,
-    #: prior: simple2d 98.6 % against 71.8 % with the plain x0 loss (RESULTS.md item 38), dense2d
-    #: 97.7 % against 42.6 % (item 30). The `smoke` and `paper` profiles keep FSDConfig's defaults
-    #: (the paper's network width and a loss without the collision term); `--set` overrides a recipe,
-    #: e.g. `--set collision_loss=0 --set width=64` rebuilds the earlier default.
+    #: at N=64) within its 2-hour training budget on two cores, chosen on the validation queries
+    #: (results/RESULTS.md items 26-30, 40): a collision term in the loss (x̂₀'s collision hinge on the
+    #: training obstacles, weight 10); on dense2d width 128, the rollout inputs and 1,000 contexts
+    #: (`Environment.dataset_defaults`). simple2d keeps the paper's width 64, with 64 Fourier features
+    #: instead of 128 and 30k steps: the validation rate of the width-128 recipe (89.8 % at 30k steps
+    #: against 89.3 % at 15k, in the same 21 minutes of training) at a training step and planning
+    #: times within issue 4's speed bars (40 against 86 ms a step; guided N=1024 11.4 against 24.7 s).
+    #: Evaluation queries, 50 x 100, prior: simple2d 97.6 % (the width-128 recipe 98.2 %, paired −0.6,
+    #: −1.4 to +0.3; the plain x0 loss 71.8 %; item 40), dense2d 97.7 % against 42.6 % (item 30).
+    #: The `smoke` and `paper` profiles keep FSDConfig's defaults (the paper's network and a loss
+    #: without the collision term); `--set` overrides a recipe, e.g. `--set fourier_features=128 --set
+    #: width=128` rebuilds session 34's simple2d default.
     profile_env_recipes: dict = {
         "cpu": {
-            "simple2d": {"model": {"collision_loss": 10.0, "width": 128}, "steps": 15_000},
+            "simple2d": {"model": {"collision_loss": 10.0, "fourier_features": 64}, "steps": 30_000},
             "dense2d": {"model": {"collision_loss": 10.0, "collision_loss_rollout": 0.2, "width": 128},
                         "steps": 20_000},
         },
