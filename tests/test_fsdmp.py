@@ -611,8 +611,9 @@ def test_model_defaults_per_robot_under_every_variant():
 
 def test_cpu_profile_recipes_per_point_mass_environment_under_every_variant():
     """At the cpu profile simple2d and dense2d train their recipes (collision term; simple2d with 64
-    Fourier features, dense2d at width 128 with rollout inputs, on 1,000 contexts), every variant on top of its swapped part; smoke and paper
-    keep FSDConfig's defaults, the Panda has no recipe, and --set / --steps win over a recipe."""
+    Fourier features, dense2d at width 128 with rollout inputs, on 1,000 contexts), every variant on
+    top of its swapped part; smoke and paper keep FSDConfig's defaults, the Panda has no recipe, and
+    --set / --steps win over a recipe."""
     from fsdbench.diffusion.training import TrainConfig
 
     for name, swapped in (("fsdmp", {}), ("fsdmp-white", {"white": True}), ("fsdmp-unet", {"backbone": "unet"})):

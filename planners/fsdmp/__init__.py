@@ -82,7 +82,8 @@ class FSDMPPlanner(LearnedPlanner):
     #: (`Environment.dataset_defaults`). simple2d keeps the paper's width 64, with 64 Fourier features
     #: instead of 128 and 30k steps: the validation rate of the width-128 recipe (89.8 % at 30k steps
     #: against 89.3 % at 15k, in the same 21 minutes of training) at a training step and planning
-    #: times within issue 4's speed bars (40 against 86 ms a step; guided N=1024 11.4 against 24.7 s).
+    #: times within issue 4's speed bars (37-40 against 86 ms a step in a process of its own, 44.8 ms
+    #: inside `fsdbench bench`; guided N=1024 10.4-11.4 against 24.7 s).
     #: Evaluation queries, 50 x 100, prior: simple2d 97.6 % (the width-128 recipe 98.2 %, paired −0.6,
     #: −1.4 to +0.3; the plain x0 loss 71.8 %; item 40), dense2d 97.7 % against 42.6 % (item 30).
     #: The `smoke` and `paper` profiles keep FSDConfig's defaults (the paper's network and a loss
