@@ -1,7 +1,9 @@
 """Session 35 probe: the training step (fsdbench bench's `training_step`, batch 128, N=64, 2 threads)
-of candidate simple2d cpu recipes, to find the cheapest model settings to train for issue 4's bars.
+of candidate simple2d cpu recipes, to find the cheapest model settings to train for issue 4's bars;
+with `--profile NAME`, where that candidate's compiled step spends its time (torch.profiler, 10 steps).
 
-    python results/probes/session35/step_candidates.py > results/probes/session35/step_candidates.md
+    python results/probes/session35/step_candidates.py [NAME ...] > results/probes/session35/step_candidates.md
+    python results/probes/session35/step_candidates.py --profile "width 64, ff 64"
 """
 
 import json
@@ -27,8 +29,36 @@ CANDIDATES = {
     "width 96, ff 64": {"collision_loss": 10.0, "width": 96, "fourier_features": 64},
 }
 
+
+
+def profile(name: str) -> None:
+    """The torch.profiler table of 10 compiled, float32 training steps of candidate `name`."""
+    import torch
+
+    from fsdbench.diffusion.ema import EMA
+    from fsdbench.diffusion.training import TrainConfig, make_optimizer, prepare_model, train_step
+    from fsdbench.registry import get_env
+
+    FSDMPPlanner.profile_env_recipes = {"cpu": {"simple2d": {"model": CANDIDATES[name]}}}
+    model, batch = FSDMPPlanner.bench_model(get_env("simple2d"), 128, 64)
+    cfg = TrainConfig(compile=True, precision="fp32")
+    opt = make_optimizer(model, cfg)
+    ema = EMA(model, cfg.ema_decay, warmup=0)
+    prepare_model(model, cfg)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        train_step(model, opt, ema, batch, g, cfg.grad_clip, step=1)
+    with torch.profiler.profile() as prof:
+        for _ in range(10):
+            train_step(model, opt, ema, batch, g, cfg.grad_clip, step=1)
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=30))
+
+
 if __name__ == "__main__":
     torch_setup()
+    if sys.argv[1:2] == ["--profile"]:
+        profile(sys.argv[2])
+        sys.exit()
     names = sys.argv[1:] or list(CANDIDATES)
     print(f"GEMM peak {gemm_peak_gflops():.1f} GFLOP/s\n")
     print("| candidate | params | step (ms) | GFLOP/s |\n|---|---|---|---|")
