@@ -48,6 +48,10 @@ def cpu_description() -> dict:
         return parse_cpuinfo("")
 
 
+#: the point-mass environments (the checker rows; FSD-MP trains a recipe per environment on them)
+POINT_MASS_ENVS = ("simple2d", "dense2d")
+
+
 def gemm_peak_gflops(n: int = 2048, repeats: int = 5, dtype: str = "fp32") -> float:
     """Achieved GFLOP/s of one large square matrix product (float32, or bfloat16 with `dtype="bf16"`)
     at the current thread count: the machine's practical peak, against which a training step's
@@ -109,6 +113,19 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
     t = _median_time(step, repeats, warmup=3)
     return {"step_ms": 1000 * t, "gflops": flops / t / 1e9, "params": sum(p.numel() for p in model.parameters()),
             "compiled": bool(getattr(model, "training_compiled", False)), "precision": used}
+
+
+def training_step_runs(cls, envs_2d: str) -> list[tuple[str, str | None]]:
+    """The (environment, profile) rows of a learned planner's training step: `envs_2d` and the Panda
+    at the planner's bench default, and for a planner with per-environment cpu recipes (FSD-MP) also
+    every other point-mass environment whose recipe trains another model, and the paper profile
+    where `envs_2d`'s recipe differs from it."""
+    recipe = getattr(cls, "recipe", None)
+    if recipe is None:
+        return [(envs_2d, None), ("spheres3d", None)]
+    model = recipe(envs_2d, "cpu").get("model")
+    others = [(e, None) for e in POINT_MASS_ENVS if e != envs_2d and recipe(e, "cpu").get("model") != model]
+    return [(envs_2d, None), *others, *([(envs_2d, "paper")] if recipe(envs_2d, "cpu") else []), ("spheres3d", None)]
 
 
 def training_N(cls) -> int:
@@ -222,7 +239,7 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
              + (f"; bf16: {peaks['bf16']:.1f} GFLOP/s" if "bf16" in peaks else "")
              + "; figures from another day or machine compare only through it.", "",
              "Regenerate: `fsdbench bench`", "", "## Validity checker", "", "| env | configurations/s |", "|---|---|"]
-    for env in ("simple2d", "dense2d", "spheres3d", "warehouse"):
+    for env in (*POINT_MASS_ENVS, "spheres3d", "warehouse"):
         r = checker_throughput(env)
         say(f"checker {env}: {r:,.0f} configs/s")
         lines.append(f"| {env} | {r:,.0f} |")
@@ -243,16 +260,7 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
         if not hasattr(cls, "bench_model"):
             continue
         N = training_N(cls)
-        # a planner whose cpu profile trains another model on this environment than its paper
-        # profile does (FSD-MP's recipes) gets a row for each, and dense2d its own row where its
-        # recipe's model differs from this environment's
-        runs = [(env, None) for env in (envs_2d, "spheres3d")]
-        recipe = getattr(cls, "recipe", None)
-        if recipe and recipe(envs_2d, "cpu"):
-            runs.insert(1, (envs_2d, "paper"))
-        if recipe and envs_2d != "dense2d" and recipe("dense2d", "cpu").get("model") != recipe(envs_2d, "cpu").get("model"):
-            runs.insert(1, ("dense2d", None))
-        for env, profile in runs:
+        for env, profile in training_step_runs(cls, envs_2d):
             repeats = 20 if N <= 64 else 3
             kw = {"N": N, "repeats": repeats, "profile": profile}
             r = training_step(m, env, **kw)
