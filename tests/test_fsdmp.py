@@ -611,22 +611,23 @@ def test_model_defaults_per_robot_under_every_variant():
 
 def test_cpu_profile_recipes_per_point_mass_environment_under_every_variant():
     """At the cpu profile simple2d and dense2d train their recipes (collision term; simple2d with 64
-    Fourier features, dense2d at width 128 with rollout inputs, on 1,000 contexts), every variant on
-    top of its swapped part; smoke and paper keep FSDConfig's defaults, the Panda has no recipe, and
-    --set / --steps win over a recipe."""
+    Fourier features and the term on t < 0.6, dense2d at width 128 with rollout inputs, on 1,000
+    contexts), every variant on top of its swapped part; smoke and paper keep FSDConfig's defaults,
+    the Panda has no recipe, and --set / --steps win over a recipe."""
     from fsdbench.diffusion.training import TrainConfig
 
     for name, swapped in (("fsdmp", {}), ("fsdmp-white", {"white": True}), ("fsdmp-unet", {"backbone": "unet"})):
         cls = get_planner_class(name)
         simple = cls.model_config("pointmass", "simple2d", "cpu")
         dense = cls.model_config("pointmass", "dense2d", "cpu")
-        assert simple == replace(FSDConfig(), collision_loss=10.0, fourier_features=64, **swapped)
+        assert simple == replace(FSDConfig(), collision_loss=10.0, collision_loss_tmax=0.6, fourier_features=64,
+                                 **swapped)
         assert dense == replace(FSDConfig(), collision_loss=10.0, collision_loss_rollout=0.2, width=128, **swapped)
         for profile in ("smoke", "paper"):
             assert cls.model_config("pointmass", "dense2d", profile) == replace(FSDConfig(), **swapped)
         assert cls.model_config("panda", "spheres3d", "cpu") == cls.model_config("panda")
-        assert cls.model_config("pointmass", "simple2d", "cpu", fourier_features=128, collision_loss=0.0) == \
-            replace(FSDConfig(), **swapped)
+        assert cls.model_config("pointmass", "simple2d", "cpu", fourier_features=128, collision_loss=0.0,
+                                collision_loss_tmax=0.3) == replace(FSDConfig(), **swapped)
     cls = get_planner_class("fsdmp")
     assert [cls.recipe(e, "cpu").get("steps") for e in ("simple2d", "dense2d", "warehouse")] == [30_000, 20_000, None]
     assert TrainConfig.for_profile("cpu").steps == 20_000  # the environments without a recipe
@@ -732,3 +733,26 @@ def test_distilled_data_are_valid_guided_samples_and_train_their_own_model(smoke
         distill.load(expert_root)
     with pytest.raises(UserError, match="no such distilled dataset.*found: simple2d-fsdmp"):
         _distilled_path("nope")
+
+
+def test_a_resume_under_another_step_count_says_its_schedule_changes(tmp_path):
+    """Re-running with a larger --steps continues the checkpoint (how a budget is raised), and says
+    that the cosine schedule is now the new step count's."""
+    import io
+
+    from rich.console import Console
+
+    from fsdbench.diffusion import training
+
+    g = torch.Generator().manual_seed(0)
+    data = {"b0": torch.randn(32, 8, 2, generator=g) * 0.3, "q_s": torch.rand(32, 2, generator=g) - 0.5,
+            "q_g": torch.rand(32, 2, generator=g) - 0.5}
+    cfg = training.TrainConfig(steps=4, batch_size=8, warmup=1, ema_warmup=1, val_every=2, checkpoint_every=2)
+    meta = {"dataset_id": "synthetic"}
+    training.train(_model(), data, data, cfg, tmp_path, meta, progress=False)
+    out = io.StringIO()
+    training.train(_model(), data, data, replace(cfg, steps=6), tmp_path, meta,
+                   console=Console(file=out, width=400), progress=False)
+    text = out.getvalue()
+    assert "trained to step 4 of a 4-step schedule" in text and "6-step schedule" in text
+    assert training.load_checkpoint(tmp_path / "last.pt")["step"] == 6

@@ -14,7 +14,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
@@ -186,6 +186,14 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
         if ck_seed != cfg.seed:  # resuming would splice two runs' noise streams into one model
             raise UserError(f"{ckpt_path} was trained with seed {ck_seed}, this run asks for seed {cfg.seed}; "
                             f"remove it or use another --workdir")
+        ck_steps = ck.get("train_config", {}).get("steps", cfg.steps)
+        if console and ck_steps != cfg.steps and ck["step"] < cfg.steps:
+            # allowed (extending a run is how a budget is raised), but the cosine schedule jumps
+            console.print(f"[yellow]note:[/] {ckpt_path} was trained to step {ck['step']} of a "
+                          f"{ck_steps}-step schedule; it goes on under this run's {cfg.steps}-step schedule "
+                          f"(learning rate {lr_at(cfg, ck['step']):.2g} at step {ck['step']}, "
+                          f"{lr_at(replace(cfg, steps=ck_steps), ck['step']):.2g} under the old one); "
+                          f"a fresh {cfg.steps}-step run needs another --workdir")
         model.load_state_dict(ck["state_dict"])
         ema.load_state_dict(ck["ema_state_dict"])
         opt.load_state_dict(ck["optimizer"])
