@@ -82,16 +82,17 @@ class FSDMPPlanner(LearnedPlanner):
     #: (`Environment.dataset_defaults`). simple2d keeps the paper's width 64, with 64 Fourier features
     #: instead of 128 and 30k steps: the validation rate of the width-128 recipe (89.8 % at 30k steps
     #: against 89.3 % at 15k, in the same 21 minutes of training) at a training step and planning
-    #: times within issue 4's speed bars (37-40 against 86 ms a step in a process of its own, 44.8 ms
-    #: inside `fsdbench bench`; guided N=1024 10.4-11.4 against 24.7 s). Its collision term costs the
-    #: samples with t < 0.6 instead of 0.3 (item 41): validation queries 20-219 x 50, N=64, 97.2
-    #: against 96.2 % (paired +1.0, −0.1 to +2.1; the hook's 20 x 20 +5 / +4 / +2.5 points at 10k /
-    #: 20k / 30k steps), at the same 40 ms a training step; 60k steps at t < 0.3 gave 95.9 % (−0.3).
-    #: Evaluation queries, 50 x 100, prior: simple2d (RESULTS.md item 41; t < 0.3: 97.6 %; the width-128 recipe
-    #: 98.2 %; the plain x0 loss 71.8 %; items 40, 41), dense2d 97.7 % against 42.6 % (item 30).
-    #: The `smoke` and `paper` profiles keep FSDConfig's defaults (the paper's network and a loss
-    #: without the collision term); `--set` overrides a recipe, e.g. `--set fourier_features=128 --set
-    #: width=128` rebuilds session 34's simple2d default.
+    #: times within issue 4's speed bars (38.5 against 86 ms a step in `fsdbench bench`; guided
+    #: N=1024 10.4-11.6 against 24.7 s; items 40, 41). Its collision term costs the samples with
+    #: t < 0.6 instead of 0.3 (item 41): validation queries 20-219 x 50, N=64, 97.2 against 96.2 %
+    #: (paired +1.0, −0.1 to +2.1; the hook's 20 x 20 +5 / +4 / +2.5 points at 10k / 20k / 30k
+    #: steps) at the same step time; 60k steps at t < 0.3 gave 95.9 % (−0.3).
+    #: Evaluation queries, 50 x 100, prior: simple2d 98.5 % (t < 0.3: 97.6 %, paired +0.9; the
+    #: width-128 recipe 98.2 %; the plain x0 loss 71.8 %; items 40, 41), dense2d 97.7 % against
+    #: 42.6 % (item 30). The `smoke` and `paper` profiles keep FSDConfig's defaults (the paper's
+    #: network and a loss without the collision term); `--set` overrides a recipe, e.g. `--set
+    #: collision_loss_tmax=0.3 --set fourier_features=128 --set width=128` rebuilds session 34's
+    #: simple2d default.
     profile_env_recipes: dict = {
         "cpu": {
             "simple2d": {"model": {"collision_loss": 10.0, "collision_loss_tmax": 0.6, "fourier_features": 64},
