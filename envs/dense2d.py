@@ -26,8 +26,7 @@ def make_env() -> Environment:
         spheres=tuple(Sphere(c, r, f"extra_disc{i}") for i, (c, r) in enumerate(EXTRA_DISCS)),
         boxes=tuple(Box(c, s, f"extra_box{i}") for i, (c, s) in enumerate(EXTRA_BOXES)),
     )
-    # The cpu profile builds twice the reference's 500 contexts: FSD-MP's cpu recipe on 500 over-fits
-    # its training start-goal pairs from 14k steps on and stops at 94.8 % prior-valid; on 1,000 it
-    # reaches 97.7 % (results/RESULTS.md items 28, 30). The paper profile keeps the reference's 500.
+    # The cpu profile builds 1,000 contexts, twice the reference's 500: fsdmp-cl's dense2d recipe
+    # over-fits 500 (docs/decisions.md: dense2d-contexts). The paper profile keeps the reference's 500.
     return Environment("dense2d", "pointmass", WORKSPACE_2D, fixed, extra,
                        "2D point robot, dense discs and boxes", dataset_defaults={"cpu": {"contexts": 1000}})

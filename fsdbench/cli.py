@@ -22,14 +22,25 @@ QuerySetOpt = typer.Option("reference", "--query-set",
 
 
 def _console():
+    """The console of every command; off a terminal (a pipe, a log) its tables keep their full width
+    instead of rich's 80 columns."""
     from rich.console import Console
 
-    return Console()
+    return Console() if sys.stdout.isatty() else Console(width=240)
 
 
 def _set_workdir(workdir: Path | None) -> None:
     if workdir is not None:
         os.environ["FSDBENCH_HOME"] = str(workdir)
+
+
+def probe_name(name: str) -> str:
+    """A probe model's short name, checked: letters, digits, '.', '_' and '-' only."""
+    import re
+
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}", name):
+        raise UserError(f"--probe '{name}': a probe name is 1-64 letters, digits, '.', '_' or '-'")
+    return name
 
 
 def parse_vector(text: str, what: str) -> list[float]:
@@ -306,9 +317,12 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
           contexts: int = typer.Option(None, "--contexts",
                                        help="train on the dataset's first K contexts (data-scaling runs)"),
           set_: list[str] = typer.Option(None, "--set", help="KEY=VALUE of the model or training config "
-                                         "(repeatable; fsdmp and its variants): a probe model in "
-                                         "models/<method>/<env>-set-..., its learning curve (--eval-every) "
-                                         "in its log.jsonl; the default model is untouched"),
+                                         "(repeatable; fsdmp and its variants): a probe model, named by "
+                                         "--probe, its learning curve (--eval-every) in its log.jsonl; the "
+                                         "default model is untouched"),
+          probe: str = typer.Option(None, "--probe", help="short name of the probe model that --set trains: "
+                                    "models/<method>/<env>-<NAME>, evaluated as <method>@<NAME> (default: "
+                                    "the settings, set-KEYVALUE-...)"),
           extra_data: str = typer.Option(None, "--extra-data",
                                          help="a distilled dataset (`fsdbench distill`; a directory, or its "
                                               "name under <workdir>/distilled/) trained on after the expert "
@@ -344,7 +358,9 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
         # the keys with an option of their own are set by that option only
         model_over, train_over = parse_settings(set_, cls.settable_config, TrainConfig,
                                                 exclude=("profile", "steps", "eval_every", "seed"))
-        extra.update(model_over, train_overrides=train_over, tag=settings_tag(set_))
+        extra.update(model_over, train_overrides=train_over, tag=probe_name(probe) if probe else settings_tag(set_))
+    elif probe:
+        raise UserError("--probe names the model that --set trains; give the settings with --set KEY=VALUE")
     console = _console()
     if env is None:
         from fsdbench.runtime import workdir as wd
@@ -470,15 +486,27 @@ def _store(store: Path | None):
     return ResultStore(store or wd() / "store")
 
 
-def _store_rows(store: Path | None):
-    """The rows of a results store, or of a consolidated per-query CSV (e.g. results/per_query.csv)."""
-    if store is not None and store.suffix == ".csv":
-        import pandas as pd
+def _store_rows(store: Path | None, profile: str | None = None):
+    """The rows of a results store or of a consolidated per-query CSV (e.g. results/per_query.csv),
+    and which one was read. With neither `store` nor `profile`: the store the last `eval` or
+    `reproduce` in this work directory wrote, else results/per_query.csv."""
+    import pandas as pd
 
-        if not store.is_file():
-            raise UserError(f"no per-query CSV at {store}")
-        return pd.read_csv(store)
-    return _store(store).rows()
+    from fsdbench.evaluation.store import ResultStore, last_store
+
+    if store is None:
+        store = last_store(profile)
+        if store is None:
+            raise UserError(f"nothing was reproduced with --profile {profile} in this work directory; "
+                            f"run `fsdbench reproduce --profile {profile}` first")
+    if not store.exists():
+        raise UserError(f"no results store at {store}; give --store a store directory or a per-query CSV "
+                        "(e.g. results/per_query.csv), or run `fsdbench eval` first")
+    if store.suffix == ".csv":
+        return pd.read_csv(store), store
+    if not store.is_dir():
+        raise UserError(f"--store {store} is neither a results store directory nor a per-query .csv")
+    return ResultStore(store).rows(), store
 
 
 @app.command("eval")
@@ -500,6 +528,7 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
     from fsdbench.config import check_profile
     from fsdbench.data.dataset import parse_shard
     from fsdbench.evaluation.runner import EvalSpec, parse_methods, run
+    from fsdbench.evaluation.store import record_last_store
     from fsdbench.geometry.validity import CHECKERS
     from fsdbench.registry import parse_env_list
 
@@ -519,6 +548,7 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
     console = _console()
     st = _store(store)
     out = run(spec, st, console=console)
+    record_last_store(st.root)
     for note in out["notes"]:
         console.print(f"[yellow]note:[/] {note}")
     n = st.consolidate(st.root / "rows.csv")
@@ -537,33 +567,22 @@ def merge(into: Path = typer.Option(Path("results/per_query.csv"), "--into", hel
     _console().print(f"merged {st.root} into {into}: {replaced} rows replaced, {total} rows")
 
 
-AblationTagOpt = typer.Option(
-    None, "--ablation-tag",
-    help="ENV=TAG: Table II's rows of ENV from the variants' models tagged TAG (e.g. dense2d=set-...), "
-         "for a half trained with other settings than the variants' current defaults")
-
-
-def _ablation_tags(specs: list[str] | None) -> dict[str, str]:
-    """`["dense2d=set-x"]` -> {"dense2d": "set-x"}; a bad spec is a UserError."""
-    from fsdbench.evaluation.tables import ABL_ENVS
-
-    tags = {}
-    for spec in specs or []:
-        env_name, sep, tag = spec.partition("=")
-        if not sep or env_name not in ABL_ENVS or not tag:
-            raise UserError(f"--ablation-tag wants ENV=TAG with ENV one of {', '.join(ABL_ENVS)} (got '{spec}')")
-        tags[env_name] = tag
-    return tags
-
-
 @app.command()
 def table(which: str = typer.Option("all", "--which",
                                     help="benchmark | ablation | all | compare (one line per Table I cell, "
                                          "next to the paper's, Markdown)"),
           fmt: str = typer.Option("md", "--format", help="md | csv | latex"),
-          vs_paper: bool = typer.Option(False, "--vs-paper", help="paper figure and difference next to ours"),
-          out: Path = typer.Option(None, "--out"), store: Path = typer.Option(
-              None, "--store", help="results store, or a per-query CSV such as results/per_query.csv"),
+          vs_paper: bool = typer.Option(True, "--vs-paper/--ours-only",
+                                        help="the paper's figure and the difference next to ours"),
+          include_probes: bool = typer.Option(False, "--include-probes",
+                                              help="also the probe models (`train --probe NAME`), in a block "
+                                                   "of their own"),
+          out: Path = typer.Option(None, "--out"),
+          store: Path = typer.Option(None, "--store", help="results store, or a per-query CSV such as "
+                                     "results/per_query.csv (default: the store the last eval or reproduce "
+                                     "wrote here, else results/per_query.csv)"),
+          profile: str = typer.Option(None, "--profile",
+                                      help="the store `fsdbench reproduce --profile P` writes"),
           queries: int = typer.Option(None, "--queries",
                                       help="use only the first Q queries of the set (same queries in every cell)"),
           query_set: str = QuerySetOpt,
@@ -571,9 +590,8 @@ def table(which: str = typer.Option("all", "--which",
               None, "--endpoint-clearance",
               help="instead: each cell's valid rate split by whether both endpoints of a query lie more "
                    "than c beyond the collision radius ('far') or not ('near')"),
-          ablation_tag: list[str] = AblationTagOpt,
           workdir: Path = WorkdirOpt):
-    """Table I (benchmark) and Table II (ablation) from the results store."""
+    """Table I (benchmark) and Table II (ablation) from a results store."""
     _set_workdir(workdir)
     if which not in ("benchmark", "ablation", "all", "compare"):
         raise UserError(f"unknown table '{which}'; valid: benchmark, ablation, all, compare")
@@ -583,26 +601,37 @@ def table(which: str = typer.Option("all", "--which",
         raise UserError(f"--queries must be at least 1, got {queries}")
     if endpoint_clearance is not None and not 0.0 <= endpoint_clearance <= 0.5:
         raise UserError(f"--endpoint-clearance must lie in [0, 0.5], got {endpoint_clearance}")
+    if profile is not None:
+        from fsdbench.config import check_profile
+
+        check_profile(profile)
     from fsdbench.evaluation.tables import (
         QUERY_SET_NOTES,
         endpoint_clearance_split,
         mixed_cells,
+        probe_rows,
         render,
         select_queries,
         to_markdown,
     )
 
-    tags = _ablation_tags(ablation_tag)
-    rows = select_queries(_store_rows(store), query_set, queries)
-    for line in mixed_cells(rows):  # stderr, so the table on stdout stays clean
+    rows, source = _store_rows(store, profile)
+    typer.echo(f"store: {source}", err=True)  # stderr, so the table on stdout stays clean
+    rows = select_queries(rows, query_set, queries)
+    for line in mixed_cells(rows):
         typer.echo(f"warning: {line}; re-run `fsdbench eval` for that cell", err=True)
+    probes = probe_rows(rows)
+    if len(probes) and not include_probes:
+        names = sorted(set(probes.method))
+        typer.echo(f"note: {len(probes)} rows of {len(names)} probe model(s) not shown ({', '.join(names[:4])}"
+                   f"{', ...' if len(names) > 4 else ''}); --include-probes shows them", err=True)
     if endpoint_clearance is not None:
         if not len(rows):
             raise UserError("the results store is empty; run `fsdbench eval` first")
         split = endpoint_clearance_split(rows, endpoint_clearance)
         text = split.to_csv(index=False) if fmt == "csv" else to_markdown(split)
     else:
-        text = render(rows, which, fmt, vs_paper, note=QUERY_SET_NOTES[query_set], ablation_tags=tags)
+        text = render(rows, which, fmt, vs_paper, note=QUERY_SET_NOTES[query_set], include_probes=include_probes)
     if out:
         from fsdbench.data.storage import atomic_write_bytes
 
@@ -636,7 +665,7 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
          out: Path = typer.Option(Path("results/figures"), "--out", help="output folder"),
          store: Path = typer.Option(None, "--store"), samples: int = typer.Option(20, "--samples"),
          n_queries: int = typer.Option(None, "--queries", help="ablation: only the first Q queries of the set"),
-         query_set: str = QuerySetOpt, ablation_tag: list[str] = AblationTagOpt,
+         query_set: str = QuerySetOpt,
          workdir: Path = WorkdirOpt):
     """Figures: cross-resolution samples, per-environment samples, ablation valid-vs-N, learning curves."""
     _set_workdir(workdir)
@@ -649,13 +678,12 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
     valid = ("cross-resolution", "samples", "ablation", "curves", "all")
     if what not in valid:
         raise UserError(f"unknown figure '{what}'; valid: {', '.join(valid)}")
-    tags = _ablation_tags(ablation_tag)
     out.mkdir(parents=True, exist_ok=True)
     console = _console()
     e = get_env(env)
     if what in ("cross-resolution", "all") and e.robot.dof == 2:
-        s, g = queries.load(e, "eval", 2)
-        fig = plots.cross_resolution_figure(make_planner(method, e), e, "extra", s, g, samples=samples)
+        s, g = queries.load(e, "eval", 1)
+        fig = plots.cross_resolution_figure(make_planner(method, e), e, "extra", s[0], g[0], samples=samples)
         fig.savefig(out / f"cross_resolution_{env}.png", dpi=110)
         console.print(f"wrote {out / f'cross_resolution_{env}.png'}")
     if what in ("samples", "all"):
@@ -667,17 +695,11 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
             out / f"samples_{method}_{env}.png", dpi=110)
         console.print(f"wrote {out / f'samples_{method}_{env}.png'}")
     if what in ("ablation", "all"):
-        from fsdbench.evaluation.tables import (
-            ABL_METHODS,
-            METHOD_TITLES,
-            ablation_method,
-            select_queries,
-            valid_rate_curve,
-        )
+        from fsdbench.evaluation.tables import ABL_METHODS, METHOD_TITLES, select_queries, valid_rate_curve
 
-        rows = select_queries(_store_rows(store), query_set, n_queries)
+        rows = select_queries(_store_rows(store)[0], query_set, n_queries)
         if len(rows):
-            curves = {METHOD_TITLES[m]: valid_rate_curve(rows, env, ablation_method(m, env, tags)) for m in ABL_METHODS}
+            curves = {METHOD_TITLES[m]: valid_rate_curve(rows, env, m) for m in ABL_METHODS}
             plots.valid_vs_N_figure(curves, f"{env}: valid rate vs N (prior only)").savefig(
                 out / f"ablation_{env}.png", dpi=110)
             console.print(f"wrote {out / f'ablation_{env}.png'}")

@@ -25,8 +25,8 @@ is refreshed whenever the state's q differs from the cached one (`_CollisionCach
 Parameters (`GPMPConfig.for_robot`) follow the reference's per-environment GPMP2 parameters
 (mpd-reference.md §7.2): point mass σ_gp = 1e-2, σ_start = σ_goal = 1e-5, σ_coll = 1e-5; Panda
 σ_gp = 1e-1, σ_coll = 1e-4. One deviation: the Panda's start/goal sigma is 1e-5, not the
-reference's 1e-3, because with 1e-3 the collision hinges on the neighbouring states dragged the
-endpoints by up to 0.12 rad (measured), while 1e-5 holds them to ~2e-5. The hinge margin ε is the
+reference's 1e-3, because with 1e-3 the collision hinges on the neighbouring states drag the
+endpoints (docs/decisions.md: gpmp-defaults). The hinge margin ε is the
 dataset-generation cutoff c (0.02 point mass, 0.05 Panda; mpd-reference.md §2.1), added to each
 sphere radius as in the reference's collision fields (environments.md §9.1); joint-limit sigmas
 (1e-5 / 1e-4, as σ_coll) and the self-collision clearance (0.01) are this module's choices.
@@ -35,8 +35,7 @@ Optimiser: Levenberg–Marquardt with Marquardt (diagonal) damping and GTSAM's �
 stopping rules, or Gauss–Newton, iterated from Python over GTSAM's linearisation and sparse
 elimination (see `_Problem.solve` for why not GTSAM's optimiser classes). Stopping: relative error
 decrease < 1e-3 or `max_iters` (100). The reference instead runs 500 damped Gauss–Newton steps of
-step size 0.1 to 1; on Simple2D, tolerance 1e-3 gave the same valid fraction as 1e-5 in about half
-the iterations.
+step size 0.1 to 1; the looser tolerance costs no validity (docs/decisions.md: gpmp-defaults).
 
 Time step: dt = duration/(n − 1) by default, so the n support points span exactly `duration`
 (5 s). MPD's data generation uses dt = duration/n (5/64 for n = 64, i.e. the 64 points span

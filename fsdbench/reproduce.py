@@ -14,9 +14,6 @@ from pathlib import Path
 
 from fsdbench.errors import UserError
 
-LEARNED_TABLE1 = ("fsdmp", "mpd", "mpd-retrain", "mpd-spline")
-ABLATIONS = ("fsdmp-fno", "fsdmp-white", "fsdmp-unet")
-
 
 @dataclass(frozen=True)
 class ReproduceProfile:
@@ -36,10 +33,10 @@ PROFILES = {
 def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | None = None,
         workers: int = 1) -> None:
     from fsdbench.data import dataset as ds_mod
-    from fsdbench.evaluation.runner import EvalSpec
+    from fsdbench.evaluation.runner import EvalSpec, parse_methods
     from fsdbench.evaluation.runner import run as run_eval
-    from fsdbench.evaluation.store import ResultStore
-    from fsdbench.evaluation.tables import QUERY_SET_NOTES, render, select_queries
+    from fsdbench.evaluation.store import ResultStore, record_last_store
+    from fsdbench.evaluation.tables import ABL_ENVS, ABL_METHODS, QUERY_SET_NOTES, render, select_queries
     from fsdbench.registry import get_env, get_planner_class, planner_names
     from fsdbench.runtime import git_commit, workdir
 
@@ -47,9 +44,10 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
         raise UserError(f"unknown profile '{profile}'; valid: {', '.join(PROFILES)}")
     prof = PROFILES[profile]
     available = set(planner_names())
-    table_methods = [m for m in (methods or ["gpmp", *LEARNED_TABLE1]) if m in available]
+    table_methods = [m for m in (methods or parse_methods("all")) if m in available]
     out.mkdir(parents=True, exist_ok=True)
     store = ResultStore(out / "store")
+    record_last_store(store.root, profile)
     stages: list[dict] = []
 
     def stage(name: str, fn, command: str):
@@ -64,7 +62,7 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
         stage(f"dataset {env_name}",
               lambda env_name=env_name, cfg=cfg: ds_mod.build(env_name, cfg, workers=workers, console=console),
               f"fsdbench dataset --env {env_name} --profile {profile} --workers {workers}")
-        abl = [m for m in ABLATIONS if m in available] if env_name in ("dense2d", "warehouse") else []
+        abl = [m for m in ABL_METHODS if m in available and m != "fsdmp"] if env_name in ABL_ENVS else []
         for m in [*table_methods, *abl]:
             cls = get_planner_class(m)
             if not getattr(cls, "learned", False):
@@ -92,7 +90,7 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
     rows, note = select_queries(store.rows(), "reference"), QUERY_SET_NOTES["reference"]
     for which in ("benchmark", "ablation"):
         for fmt, ext in (("md", "md"), ("csv", "csv"), ("latex", "tex")):
-            (out / f"table_{which}.{ext}").write_text(render(rows, which, fmt, vs_paper=(fmt == "md"), note=note))
+            (out / f"table_{which}.{ext}").write_text(render(rows, which, fmt, note=note))
     console.print(render(rows, "benchmark", "md", note=note))
     _write_readme(out, profile, envs, stages, git_commit(), prof, workdir())
 

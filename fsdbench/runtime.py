@@ -12,8 +12,8 @@ def tune_malloc() -> None:
     """Keep glibc from returning large freed blocks to the OS after every op.
 
     By default each tensor above the (dynamic) mmap threshold is a fresh mmap, so every op pays page
-    faults; measured here, a DST-FNO training step took 509 ms with the default and 54 ms with these
-    thresholds (the same as setting MALLOC_MMAP_THRESHOLD_/MALLOC_TRIM_THRESHOLD_ in the environment).
+    faults; these thresholds (as MALLOC_MMAP_THRESHOLD_/MALLOC_TRIM_THRESHOLD_ would set them) make a
+    DST-FNO training step about 9x faster (docs/decisions.md: malloc-thresholds).
     """
     import ctypes
     import sys
@@ -82,7 +82,8 @@ def package_versions() -> dict[str, str]:
 
 def progress_bar(console, enabled: bool, *fields: str):
     """A rich Progress in the layout of every long stage: description, bar, done/total, the text
-    columns `fields` (rich templates such as "loss {task.fields[loss]}"), elapsed time and ETA."""
+    columns `fields` (rich templates such as "loss {task.fields[loss]}"), elapsed time and ETA.
+    Where the console is not a terminal (a pipe, a log file), plain lines instead (`PlainProgress`)."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -92,6 +93,53 @@ def progress_bar(console, enabled: bool, *fields: str):
         TimeRemainingColumn,
     )
 
+    if enabled and console is not None and not console.is_terminal:
+        return PlainProgress(console, fields)
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                     *(TextColumn(f) for f in fields), TimeElapsedColumn(), TimeRemainingColumn(),
                     console=console, disable=not enabled)
+
+
+class PlainProgress:
+    """The `Progress` calls the stages make (add_task, update), printed as one plain line per
+    finished task and at most one line per `interval` seconds while it runs: done/total, the
+    fields, the rate since the task started and the ETA."""
+
+    def __init__(self, console, fields: tuple[str, ...], interval: float = 10.0):
+        self.console, self.fields, self.interval = console, fields, interval
+        self.tasks: list[dict] = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def add_task(self, description: str, total: float, completed: float = 0, **fields) -> int:
+        import time
+
+        now = time.perf_counter()
+        self.tasks.append({"description": description, "total": total, "completed": completed, "start": completed,
+                           "t0": now, "printed": now, "fields": fields})
+        return len(self.tasks) - 1
+
+    def update(self, task_id: int, advance: float = 0, completed: float | None = None, **fields) -> None:
+        import time
+        from types import SimpleNamespace
+
+        task = self.tasks[task_id]
+        task["completed"] = task["completed"] + advance if completed is None else completed
+        task["fields"].update(fields)
+        now = time.perf_counter()
+        done = task["completed"] >= task["total"]
+        if not done and now - task["printed"] < self.interval:
+            return
+        task["printed"] = now
+        elapsed = now - task["t0"]
+        rate = (task["completed"] - task["start"]) / elapsed if elapsed > 0 else 0.0
+        eta = (task["total"] - task["completed"]) / rate if rate > 0 else float("nan")
+        shown = SimpleNamespace(fields=task["fields"])
+        extra = " ".join(f.format(task=shown) for f in self.fields)
+        self.console.print(f"{task['description']}: {task['completed']:g}/{task['total']:g} {extra} | "
+                           f"{rate:.3g}/s, {elapsed:.0f} s elapsed, ETA {eta:.0f} s", markup=False, highlight=False,
+                           soft_wrap=True)

@@ -12,9 +12,15 @@ def workdir(tmp_path, monkeypatch):
     return tmp_path / "runs"
 
 
-@pytest.fixture(scope="session")
+def pytest_collection_modifyitems(config, items):
+    """Keep the collected tests where fixtures can see them (test_cli starts the commands its
+    module's tests read)."""
+    config.collected_items = list(items)
+
+
+@pytest.fixture(scope="package")
 def smoke_simple2d(tmp_path_factory):
-    """A smoke dataset for simple2d, built once per session (shared by training tests)."""
+    """A smoke dataset for simple2d, built once for the whole test run (shared by training tests)."""
     from fsdbench.config import DatasetConfig
     from fsdbench.data import dataset as ds
 

@@ -77,7 +77,10 @@ COMMANDS: dict[str, tuple[list[str], bool]] = {
     "train-extra-data-not-taken": (["train", "mpd", "--env", "simple2d", "--extra-data", "x"], False),
     "train-extra-data-missing": (["train", "fsdmp", "--env", "simple2d", "--extra-data", "nope"], False),
     "distill-bad-queries": (["distill", "--env", "simple2d", "--queries", "0"], False),
-    "table-bad-ablation-tag": (["table", "--which", "ablation", "--ablation-tag", "simple2d=set-x"], False),
+    "table-missing-store": (["table", "--store", "/no/such/dir"], False),
+    "table-no-reproduced-profile": (["table", "--profile", "paper"], False),
+    "train-probe-without-set": (["train", "fsdmp", "--env", "simple2d", "--probe", "wide"], False),
+    "train-bad-probe-name": (["train", "fsdmp", "--env", "simple2d", "--set", "width=8", "--probe", "a b"], False),
     "plan-fsdmp-no-model": (["plan", "--method", "fsdmp", "--env", "simple2d", "--query", "0"], False),
     "unknown-option": (["envs", "--bogus"], False),
     "plugin-envs": (["envs"], True),
@@ -174,7 +177,7 @@ def uses(*names: str):
 
 def selected_commands(request) -> list[str]:
     wanted = set()
-    for item in request.session.items:
+    for item in request.config.collected_items:
         if getattr(item, "module", None) is request.module:
             wanted.update(getattr(item.function, "cli_commands", ()))
             params = getattr(getattr(item, "callspec", None), "params", {})
@@ -350,7 +353,10 @@ def test_unknown_env_lists_valid_names(cli):
         ("train-extra-data-not-taken", "takes no --extra-data"),
         ("train-extra-data-missing", "no such distilled dataset"),
         ("distill-bad-queries", "--queries must be at least 1"),
-        ("table-bad-ablation-tag", "ENV one of dense2d, warehouse"),
+        ("table-missing-store", "no results store at /no/such/dir"),
+        ("table-no-reproduced-profile", "nothing was reproduced with --profile paper"),
+        ("train-probe-without-set", "--probe names the model that --set trains"),
+        ("train-bad-probe-name", "a probe name is"),
     ],
 )
 def test_bad_input(cli, name, expect):

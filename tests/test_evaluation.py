@@ -1,5 +1,7 @@
 """Evaluation: query sets, store resume, tables, one checker."""
 
+import io
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -178,21 +180,40 @@ def test_compare_table_puts_each_cell_next_to_the_paper():
     assert line["valid, ours [95 % CI] / paper"].startswith("90.0 [") and line["setting"] == "train (prior)"
 
 
-def test_ablation_tag_takes_one_half_of_table_two_from_tagged_models():
-    """--ablation-tag dense2d=T: dense2d's Table II cells from the variants' `@T` rows, warehouse's
-    from the untagged ones; without it the tagged rows stay out of Table II."""
-    recs = [dict(env=env, setting="train", method=method, N=64, query=q, success=1.0, valid=valid, samples=10,
+def _block(md: str, title: str) -> list[str]:
+    """The table lines of one block (`#### title`) of a rendered Markdown table."""
+    lines = md.splitlines()[md.splitlines().index(f"#### {title}") + 2:]
+    table = lines[:next((i for i, line in enumerate(lines) if not line.startswith("|")), len(lines))]
+    return table[2:]  # less the header and the separator
+
+
+def test_default_tables_hold_the_paper_methods_and_probes_only_on_request():
+    """Table I's main block has exactly the paper's five methods per environment; another
+    registered planner (fsdmp-cl) has a block of its own; a probe model (`fsdmp@tag`) or an old
+    `@set-...` label appears only with include_probes, in a third block, and is never dropped."""
+    from fsdbench.evaluation.tables import BENCH_METHODS, ENV_TITLES, METHOD_TITLES, probe_rows
+
+    recs = [dict(env="simple2d", setting="train", method=m, N=64, query=q, success=1.0, valid=v, samples=10,
                  plan_seconds=0.1)
-            for q in range(4) for env, method, valid in (("dense2d", "fsdmp@set-old", 0.5), ("dense2d", "fsdmp", 0.9),
-                                                         ("warehouse", "fsdmp", 0.7))]
+            for q in range(4) for m, v in (("fsdmp", 0.9), ("fsdmp-cl", 0.95), ("fsdmp@width128", 0.5),
+                                          ("fsdmp@set-collision_loss0-width64", 0.4), ("fsdmp-fno", 0.3))]
     rows = pd.DataFrame(recs)
-    plain = render(rows, "ablation", "md")
-    tagged = render(rows, "ablation", "md", ablation_tags={"dense2d": "set-old"})
-    fsd = lambda md: next(line for line in md.splitlines() if line.startswith("| FSD-MP |"))  # noqa: E731
-    assert fsd(plain).split(" | ")[2] == "90.0" and fsd(tagged).split(" | ")[2] == "50.0"
-    assert fsd(tagged).split(" | ")[7] == "70.0" and "models tagged `set-old`" in tagged
-    long = render(rows, "ablation", "csv", ablation_tags={"dense2d": "set-old"})
-    assert "fsdmp@set-old" in long and "dense2d,fsdmp,train" not in long
+    md = render(rows, "benchmark", "md")
+    paper = _block(md, "The paper's methods")
+    assert len(paper) == len(ENV_TITLES) * len(BENCH_METHODS)
+    for env in ENV_TITLES.values():
+        assert [line.split(" | ")[1] for line in paper if line.startswith(f"| {env} |")] == \
+            [METHOD_TITLES[m] for m in BENCH_METHODS]
+    assert [line.split(" | ")[1] for line in _block(md, "Beyond the paper")] == ["FSD-MP-CL"]
+    assert "width128" not in md and "set-collision" not in md and "FNO" not in md  # FNO is Table II's
+    shown = render(rows, "benchmark", "md", include_probes=True)
+    probes = _block(shown, "Probe models (not part of the benchmark)")
+    assert sorted(line.split(" | ")[1] for line in probes) == ["fsdmp@set-collision_loss0-width64", "fsdmp@width128"]
+    assert set(probe_rows(rows).method) == {"fsdmp@width128", "fsdmp@set-collision_loss0-width64"}
+    csv = pd.read_csv(io.StringIO(render(rows, "benchmark", "csv")))
+    assert set(csv.method) == {"fsdmp", "fsdmp-cl"} and set(csv.block) == {"paper", "extension"}
+    with_probes = pd.read_csv(io.StringIO(render(rows, "benchmark", "csv", include_probes=True)))
+    assert set(with_probes.method) == {"fsdmp", "fsdmp-cl", "fsdmp@width128", "fsdmp@set-collision_loss0-width64"}
 
 
 def test_tables_from_hand_made_store():
@@ -201,19 +222,25 @@ def test_tables_from_hand_made_store():
     f = agg[(agg.method == "fsdmp") & (agg.N == 64)].iloc[0]
     assert abs(f.valid - 90.0) < 1e-9 and abs(f.success - 90.0) < 1e-9
     assert f.success_lo < 90.0 < f.success_hi
-    md = render(rows, "benchmark", "md")
-    assert "| Simple2D | FSD-MP | 90.0 | 90.0 | 90.0 | 80.0 |" in md
-    assert "| Simple2D | MPD | 100.0 | 100.0 | -- | -- |" in md  # MPD does not apply at N=1024
+    md = render(rows, "benchmark", "md", vs_paper=False)
+    fsd = next(line for line in md.splitlines() if line.startswith("| Simple2D | FSD-MP |")).split(" | ")
+    assert [c.split(" [")[0] for c in fsd[2:6]] == ["90.0", "90.0", "90.0", "80.0"]
+    assert fsd[3] == f"90.0 [{f.valid_lo:.1f}, {f.valid_hi:.1f}]"  # ours [95 % interval]
+    assert "| Simple2D | MPD | 100.0 [" in md and "| -- | -- |" in md  # MPD does not apply at N=1024
     assert "n/r" in md  # cells without runs are marked
-    vs = render(rows, "benchmark", "md", vs_paper=True)
-    assert "90.0 (99.9, -9.9)" in vs
+    vs = render(rows, "benchmark", "md")  # the paper's figure and the difference by default
+    assert f"90.0 [{f.valid_lo:.1f}, {f.valid_hi:.1f}] (99.9, -9.9)" in vs
+    assert "| Simple2D | FSD-MP | 10 × 10 |" in vs  # each cell's queries × samples and model
     tex = render(rows, "all", "latex")
     assert tex.count(r"\toprule") == tex.count(r"\bottomrule") == tex.count(r"\midrule") == 2
     assert tex.count(r"\begin{tabular}") == tex.count(r"\end{tabular}") == 2
-    csv = render(rows, "benchmark", "csv")
-    assert csv.splitlines()[0].startswith("env,method,setting,N,success,valid,queries,samples")
+    csv = pd.read_csv(io.StringIO(render(rows, "benchmark", "csv")))
+    line = csv[(csv.method == "fsdmp") & (csv.N == 64)].iloc[0]
+    assert (line.valid, line.paper_valid, line.queries, line.samples) == (90.0, 99.9, 10, 100)
     # only the first 9 queries: fsdmp's one failing query (q = 9) drops out of the success rate
-    assert "| Simple2D | FSD-MP | 100.0 | 90.0 | 100.0 | 80.0 |" in render(rows, "benchmark", "md", queries=9)
+    nine = render(rows, "benchmark", "md", queries=9, vs_paper=False)
+    assert next(line for line in nine.splitlines() if line.startswith("| Simple2D | FSD-MP |")).split(" | ")[2] \
+        .startswith("100.0 [")
 
 
 def test_reproduce_smoke_end_to_end(workdir, tmp_path):
@@ -318,11 +345,13 @@ def test_table_reads_a_consolidated_csv_like_the_store(tmp_path):
     from_csv = runner.invoke(app, ["table", "--which", "benchmark", "--store", str(tmp_path / "per_query.csv"),
                                      "--query-set", "dataset"])
     assert from_store.exit_code == from_csv.exit_code == 0
-    assert "| Simple2D | FSD-MP | 90.0 | 90.0 | 90.0 | 80.0 |" in from_csv.output
-    assert from_csv.output == from_store.output
+    # the table says which store it read (stderr), then prints the same table from either
+    assert from_csv.output.splitlines()[0] == f"store: {tmp_path / 'per_query.csv'}"
+    assert "| Simple2D | FSD-MP | 90.0 [" in from_csv.output
+    assert from_csv.output.splitlines()[1:] == from_store.output.splitlines()[1:]
     missing = runner.invoke(app, ["table", "--store", str(tmp_path / "absent.csv")])
     # main() turns a UserError into exit code 2 (tests/test_cli.py); here it surfaces as the exception
-    assert isinstance(missing.exception, UserError) and "no per-query CSV" in str(missing.exception)
+    assert isinstance(missing.exception, UserError) and "no results store at" in str(missing.exception)
 
 
 def test_learning_curve_figure_draws_each_logged_resolution():

@@ -1,6 +1,7 @@
 """FSD-MP: DST-FNO resolution behaviour, endpoints, band-limiting, training, resume, guidance."""
 
 from dataclasses import asdict, replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -609,33 +610,54 @@ def test_model_defaults_per_robot_under_every_variant():
         assert cls.model_config("panda", target="x0").target == "x0"
 
 
-def test_cpu_profile_recipes_per_point_mass_environment_under_every_variant():
-    """At the cpu profile simple2d and dense2d train their recipes (collision term; simple2d with 64
-    Fourier features and the term on t < 0.6, dense2d at width 128 with rollout inputs, on 1,000
-    contexts), every variant on top of its swapped part; smoke and paper keep FSDConfig's defaults,
-    the Panda has no recipe, and --set / --steps win over a recipe."""
+def test_fsdmp_trains_the_papers_objective_everywhere_and_fsdmp_cl_adds_the_collision_term():
+    """`fsdmp` and its Table II variants never add a term to the paper's loss, in any environment or
+    profile; `fsdmp-cl` always does, with its validation-chosen recipe on the point mass and
+    fsdmp's steps elsewhere; every recipe names its decision entry; --set wins over a recipe."""
+    from fsdbench.config import PROFILES
     from fsdbench.diffusion.training import TrainConfig
+    from fsdbench.registry import env_names
+    from planners.fsdmp import recipes
 
-    for name, swapped in (("fsdmp", {}), ("fsdmp-white", {"white": True}), ("fsdmp-unet", {"backbone": "unet"})):
+    for name in ("fsdmp", "fsdmp-fno", "fsdmp-white", "fsdmp-unet"):
         cls = get_planner_class(name)
-        simple = cls.model_config("pointmass", "simple2d", "cpu")
-        dense = cls.model_config("pointmass", "dense2d", "cpu")
-        assert simple == replace(FSDConfig(), collision_loss=10.0, collision_loss_tmax=0.6, fourier_features=64,
-                                 **swapped)
-        assert dense == replace(FSDConfig(), collision_loss=10.0, collision_loss_rollout=0.2, width=128, **swapped)
-        for profile in ("smoke", "paper"):
-            assert cls.model_config("pointmass", "dense2d", profile) == replace(FSDConfig(), **swapped)
-        assert cls.model_config("panda", "spheres3d", "cpu") == cls.model_config("panda")
-        assert cls.model_config("pointmass", "simple2d", "cpu", fourier_features=128, collision_loss=0.0,
-                                collision_loss_tmax=0.3) == replace(FSDConfig(), **swapped)
-    cls = get_planner_class("fsdmp")
-    assert [cls.recipe(e, "cpu").get("steps") for e in ("simple2d", "dense2d", "warehouse")] == [30_000, 20_000, None]
-    assert TrainConfig.for_profile("cpu").steps == 20_000  # the environments without a recipe
+        for env_name in env_names():
+            robot = get_env(env_name).robot_name
+            for profile in PROFILES:
+                cfg = cls.model_config(robot, env_name, profile)
+                assert cfg.collision_loss == 0.0 and cfg.collision_loss_rollout == 0.0, (name, env_name, profile)
+    fsdmp, cl = get_planner_class("fsdmp"), get_planner_class("fsdmp-cl")
+    assert fsdmp.model_config("pointmass", "simple2d", "cpu") == FSDConfig()
+    assert cl.model_config("pointmass", "simple2d", "cpu") == replace(
+        FSDConfig(), collision_loss=10.0, collision_loss_tmax=0.6, fourier_features=64)
+    assert cl.model_config("pointmass", "dense2d", "cpu") == replace(
+        FSDConfig(), collision_loss=10.0, collision_loss_rollout=0.2, width=128)
+    assert cl.model_config("panda", "warehouse", "cpu") == replace(fsdmp.model_config("panda"), collision_loss=10.0)
+    assert cl.model_config("pointmass", "simple2d", "smoke").collision_loss == 10.0
+    steps = {e: fsdmp.recipe(e, "cpu").steps for e in env_names()}
+    assert steps == {"simple2d": 30_000, "dense2d": 10_000, "spheres3d": 4_000, "warehouse": 16_000}
+    assert fsdmp.recipe("dense2d", "cpu").contexts == 500 and fsdmp.recipe("simple2d", "cpu").contexts is None
+    assert [cl.recipe(e, "cpu").steps for e in env_names()] == [20_000, 30_000, 4_000, 16_000]
+    assert get_planner_class("fsdmp-unet").recipe("warehouse", "cpu").steps == 2_500
+    assert get_planner_class("fsdmp-unet").model_config("panda", "warehouse", "cpu") == replace(
+        fsdmp.model_config("panda"), backbone="unet")
+    assert fsdmp.recipe("simple2d", "smoke") == recipes.Recipe() and TrainConfig.for_profile("cpu").steps == 20_000
+    assert cl.model_config("pointmass", "simple2d", "cpu", collision_loss=0.0, fourier_features=128,
+                           collision_loss_tmax=0.3) == FSDConfig()
+    entries = (Path(__file__).parents[1] / "docs" / "decisions.md").read_text()
+    for recipe in (r for by_profile in recipes.RECIPES.values() for by_env in by_profile.values()
+                   for r in by_env.values()):
+        assert recipe.reason and f"## {recipe.decision}:" in entries, recipe
+    for default in (*recipes.SAMPLER.values(), *recipes.ROBOT_MODEL.values(), *recipes.AUGMENTATION.values(),
+                    *recipes.GUIDANCE.values()):
+        assert default.reason and f"## {default.decision}:" in entries, default
+    cls = fsdmp
     # the training-time cost of the collision term comes with every new model whose loss has one
-    model = cls.new_model(get_env("simple2d"), cls.model_config("pointmass", "simple2d", "cpu"), 64)
+    model = cls.new_model(get_env("simple2d"), cl.model_config("pointmass", "simple2d", "cpu"), 64)
     assert model.train_cost is not None and model.train_cost.env.name == "simple2d"
     assert cls.new_model(get_env("simple2d"), FSDConfig(), 64).train_cost is None
-    # dense2d's cpu dataset has twice the reference's contexts, with the same content key
+    # dense2d's cpu dataset has twice the reference's contexts (fsdmp-cl's recipe trains on all of
+    # them), with the same content key
     from fsdbench.config import DatasetConfig
     from fsdbench.data import dataset as ds
 

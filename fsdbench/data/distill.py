@@ -3,7 +3,7 @@ where the validity checker passes them, as extra training data for a prior (`fsd
 then `fsdbench train fsdmp --extra-data DIR`).
 
 Why: on the Panda the learned prior solves the queries whose straight joint-space line is valid
-and few of the others, while guidance solves nearly all of them (RESULTS.md items 33–34). A guided
+and few of the others, while guidance solves nearly all of them (docs/experiments.md). A guided
 sample costs far less than an RRTConnect + GPMP expert path, so the teacher's guided samples on
 new start-goal pairs, drawn as the expert dataset draws them (the same cutoff and distance
 threshold, a seed stream of their own, never the validation or evaluation queries), give the prior
@@ -31,6 +31,8 @@ from fsdbench.data.storage import load_arrays, save_arrays, write_json
 from fsdbench.errors import CorruptArtifact, UserError
 
 
+# detour pairs only, 2 samples each: chosen on warehouse's validation queries
+# (docs/decisions.md: distill-defaults)
 @dataclass(frozen=True)
 class DistillConfig:
     queries: int = 1500  # fresh start-goal pairs tried

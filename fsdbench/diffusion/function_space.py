@@ -10,8 +10,8 @@ is asked for, and its output is analysed back to K coefficients. Consequences, b
 
 Targets (`target`): "x0" (predict x̃₀), "v" (per mode v = √α ε − √(1−α) x₀ with ε the whitened
 noise, i.e. x̂₀ = √α b_t/s_ξ... see `predict`), "eps" (the paper's ξ-MSE), "eps_white" (ξ whitened
-per mode). Every target yields x̂₀ and ξ̂ for the mode-wise DDIM step. The default is chosen by
-validation runs (README, "FSD-MP defaults").
+per mode). Every target yields x̂₀ and ξ̂ for the mode-wise DDIM step. The defaults were chosen on
+validation queries (docs/decisions.md: fsdmp-pointmass-target, fsdmp-panda-target).
 
 Network input: the noisy residual x̃_t, the straight line (1−τ)q_s + τq_g (so the network sees the
 absolute trajectory x̃_t + line, which is what obstacles depend on) and τ, all pointwise in τ.
@@ -36,6 +36,7 @@ TARGETS = ("x0", "v", "eps", "eps_white")
 
 @dataclass(frozen=True)
 class FSDConfig:
+    # the paper's network: K modes, a DST-FNO of this width and depth (docs/decisions.md: fsdmp-network)
     modes: int = 32  # K
     width: int = 64
     layers: int = 4
@@ -47,22 +48,21 @@ class FSDConfig:
     # the paper's "comparable parameter count" (32 would give 1.05M, `width` = 64 gave 4.0M)
     unet_base: int = 24
     # Matérn noise C = σ²(−Δ + κ²)^(−α), σ² normalised so c_1 = 1; white=True is the ablation.
-    # α = 1 from a sweep 0.6–2 on validation queries (README, "FSD-MP"; RESULTS.md item 12)
+    # α = 1 from a sweep 0.6–2 on validation queries (docs/decisions.md: fsdmp-matern-alpha)
     alpha: float = 1.0
     kappa: float = 3.14159
     white: bool = False
     drift: str = "constant"  # λ_k ≡ 1 (standard VP per mode) or "power"
     gamma: float = 0.0
-    target: str = "x0"
+    target: str = "x0"  # the point mass's; the Panda's is "v" (docs/decisions.md: fsdmp-pointmass-target)
     # sin/cos(2^j π x) of the absolute noisy trajectory (normalised to [-1, 1] by the joint limits),
     # j < pos_features: pointwise in τ, so resolution-free; lets the operator represent the fixed
-    # obstacle layout as a function of position
-    pos_features: int = 4  # 1500-step probe (simple2d, 500 contexts, val queries): 13.3% valid with 4 or 6, 7.5% with 0
+    # obstacle layout as a function of position (docs/decisions.md: fsdmp-input-features)
+    pos_features: int = 4
     # random Fourier features sin/cos(2π B x) of the whole normalised configuration (B ~ N(0, σ²),
     # fixed by a seed, saved with the model): joint in all coordinates, so one feature can pick out a
     # region of C-space (an obstacle) without the network having to build products of octaves
-    # 2000-step probes (simple2d, val queries 20 x 20, η = 1 sampler, 25 / 50 steps): none 24 / 24 %,
-    # 64 features σ=1 38 / 44 %, σ=2 36 / 42 %, σ=4 23 / 25 %, 128 features σ=2 38 / 44 %
+    # (docs/decisions.md: fsdmp-input-features)
     fourier_features: int = 128
     fourier_scale: float = 2.0
     # clearance features: for each collision sphere of the robot at each point of the absolute noisy
@@ -70,33 +70,31 @@ class FSDConfig:
     # `clearance_scales` (one channel per sphere and scale: 1 for the point mass, 44 for the Panda,
     # whose sphere centres come from forward kinematics). Still a pointwise function of the
     # configuration, like the Fourier features, but one the network does not have to learn. The
-    # obstacles travel in the model's init arguments. Off = the paper's inputs.
+    # obstacles travel in the model's init arguments. Off = the paper's inputs: no gain on
+    # validation queries (docs/decisions.md: fsdmp-clearance-features).
     clearance_scales: tuple[float, ...] = ()
     # random Fourier features sin/cos(2π B_c [q_s; q_g]) appended to the FiLM conditioning vector.
     # The pointwise path sees its position through Fourier features, but the conditioning MLP sees
     # plain endpoint coordinates, a smooth function of which cannot switch routes sharply (which
     # side of an obstacle) between nearby start–goal pairs. 0 = the paper's plain [q_s; q_g; emb(t)].
-    # Off: 64 features (σ = 2) over-fit on simple2d, 59.0 % against 63.3 % on validation queries at
-    # 9k steps (results/RESULTS.md item 19).
+    # Off: it over-fits the training pairs on simple2d (docs/decisions.md: fsdmp-cond-fourier).
     cond_fourier: int = 0
     cond_fourier_scale: float = 1.0
     # the robot's link-frame positions at q_s and q_g (forward kinematics; metres, world frame)
     # appended to the FiLM conditioning vector. Which route a Panda path takes depends on where the
     # arm starts and ends in the workspace (which shelf, which side of a post), a function of the
-    # joint angles that a few hundred training contexts do not teach the conditioning MLP
-    # (results/RESULTS.md item 32). Needs a robot with frames (`robot` init argument); a fixed
-    # encoding (no gradient). Off = the paper's plain [q_s; q_g; emb(t)]: on warehouse it moved the
-    # validation valid rate by +1.0 / −2.2 points at 5k / 8k steps, inside the noise (item 33).
+    # joint angles that a few hundred training contexts do not teach the conditioning MLP. Needs a
+    # robot with frames (`robot` init argument); a fixed encoding (no gradient). Off = the paper's
+    # plain [q_s; q_g; emb(t)]: no gain on warehouse (docs/decisions.md: fsdmp-cond-kinematics).
     cond_kinematics: bool = False
     # collision term of the training loss: weight × the guidance cost (collision hinge with margin
     # `collision_loss_margin`, a mean over waypoints) of the clean estimate x̂₀ on the training grid,
     # for the samples whose t < `collision_loss_tmax` (at high noise x̂₀ is a blurred mean of routes
     # and may rightly cross an obstacle). It teaches the network where the obstacles are directly,
     # not only through the paths that avoid them. 0 = the paper's loss. Needs `model.train_cost`
-    # (set by the planner's training; not saved: sampling never uses it). simple2d, Table I recipe,
-    # val queries 20 x 20 at 3k / 6k / 9k steps: weight 1 / 10 / 100 gave 76 / 83 / 82, 84 / 87 / 85,
-    # 66 / 85 / 85 % against 40 / 63 / 63 % without; margin 0.04 (weight 10) 82 / 87 / 88 %
-    # (results/RESULTS.md item 26). Off by default so that FSD-MP stays the paper's method.
+    # (set by the planner's training; not saved: sampling never uses it). Off by default so that
+    # FSD-MP stays the paper's method; `fsdmp-cl` trains with weight 10
+    # (docs/decisions.md: fsdmp-cl-weight).
     collision_loss: float = 0.0
     collision_loss_margin: float = 0.02
     collision_loss_tmax: float = 0.3
@@ -105,7 +103,8 @@ class FSDConfig:
     # With a span d > 0, each sample with t < `collision_loss_tmax` gets that input instead:
     # x̂₀' = model(b_{t'}) at t' = t + U(0, d) (no gradient), then b_t = √α(t) x̂₀' + √(1−α(t)) ξ.
     # Its targets stay the data path (x₀ loss) and a collision-free x̂₀ (the collision term).
-    # One extra forward pass on that part of the batch. 0 = off. Target `x0` only.
+    # One extra forward pass on that part of the batch. 0 = off. Target `x0` only
+    # (docs/decisions.md: fsdmp-cl-dense2d).
     collision_loss_rollout: float = 0.0
 
     def __post_init__(self):
@@ -316,10 +315,10 @@ class FunctionSpaceDiffusion(nn.Module):
 
     def compile_training(self) -> None:
         """Run the network evaluation of training steps through torch.compile (inductor): the same
-        function with its pointwise ops fused and fewer, larger kernels (results/RESULTS.md item 31).
-        Only the gradient-taking call of `loss` uses it, at the fixed training batch and grid, so
-        it compiles once; validation, the rollout's no-grad evaluation and sampling stay eager.
-        Call it after any copy of the model (EMA)."""
+        function with its pointwise ops fused and fewer, larger kernels
+        (docs/decisions.md: training-compile). Only the gradient-taking call of `loss` uses it, at
+        the fixed training batch and grid, so it compiles once; validation, the rollout's no-grad
+        evaluation and sampling stay eager. Call it after any copy of the model (EMA)."""
         self._compiled_predict = torch.compile(self.predict, dynamic=False)
 
     def set_training_precision(self, precision: str) -> None:

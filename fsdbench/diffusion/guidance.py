@@ -19,11 +19,9 @@ from fsdbench.geometry.validity import collision_cost, joint_limit_excess
 
 @dataclass(frozen=True)
 class GuideConfig:
-    """Defaults from a sweep on simple2d *validation* queries (12 x 20 samples, extra setting, N=64):
-    weight 0.5 / 2 / 5 / 10 / 20 gave 13 / 55 / 78 / 86-93 / 66 % valid; guiding over the whole chain
-    with 5 inner steps was best (92.5 %, success 100 %). Re-checked with the η = 1 sampler and Fourier
-    features (7k-step model, same queries): weight 5 / 10 / 20 gave 76 / 92 / 92 %; guiding only the
-    last half 91 %; 3 inner steps 85 %; margin 0.05 86 %."""
+    """Guidance settings; the defaults come from a sweep on simple2d's validation queries (extra
+    setting), and FSD-MP overrides some per environment (docs/decisions.md: guide-config,
+    fsdmp-guidance)."""
 
     weight: float = 10.0  # step size on the clean estimate (normalised coefficient units)
     clip: float = 1.0  # max norm of the preconditioned step per sample

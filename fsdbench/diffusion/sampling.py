@@ -33,7 +33,8 @@ def ddim_sample(model, q_s: torch.Tensor, q_g: torch.Tensor, N: int, steps: int 
 
     Step t → s (per mode k): b_s = √α_k(s) b̂₀ + √(1−α_k(s)) (√(1−η²) ξ̂ + η z), z ~ N(0, F⁻¹C).
     η = 0 is deterministic DDIM; η = 1 (the planners' default) discards ξ̂ and re-noises b̂₀ to the
-    level of s, which corrects the model's errors of earlier steps instead of carrying them along.
+    level of s, which corrects the model's errors of earlier steps instead of carrying them along
+    (the planners' sampler defaults: docs/decisions.md: fsdmp-sampler).
     With guidance, b̂₀ takes `inner_steps` preconditioned gradient steps before the update when
     t is in the last `start_fraction` of the chain, and `extra_steps` more at the end.
     The times are t_i = (1 − i/steps)^rho: rho > 1 spends more of the steps at low noise, where the

@@ -28,6 +28,7 @@ from fsdbench.errors import UserError
 class TrainConfig:
     profile: str = "cpu"
     steps: int = 20_000
+    # batch, learning rate and weight decay: probes on simple2d (docs/decisions.md: training-optimizer)
     batch_size: int = 128
     lr: float = 1e-3
     weight_decay: float = 1e-4
@@ -44,14 +45,15 @@ class TrainConfig:
     eval_every: int = 0  # evaluation hook period (0 = off)
     seed: int = 0
     # torch.compile the training-time network evaluation of models that offer it
-    # (`compile_training`; FSD-MP and its variants): the same function, faster steps
-    # (results/RESULTS.md item 31), for a one-off compile of 10-60 s. Off in the smoke profile,
+    # (`compile_training`; FSD-MP and its variants): the same function, faster steps, for a
+    # one-off compile of 10-60 s (docs/decisions.md: training-compile). Off in the smoke profile,
     # whose whole run is shorter than the compile.
     compile: bool = True
     # "fp32" | "bf16" | "auto": the precision of the network's matrix products in training steps
     # of models that offer it (`set_training_precision`; FSD-MP and its variants). "auto" is bf16
     # where the CPU multiplies bfloat16 natively (AVX-512 BF16 or AMX: 2-3x the float32 GEMM rate),
-    # float32 elsewhere (emulated bfloat16 would be slower). See `resolve_precision`.
+    # float32 elsewhere (emulated bfloat16 would be slower). See `resolve_precision`
+    # (docs/decisions.md: training-precision).
     precision: str = "auto"
 
     @classmethod

@@ -249,7 +249,7 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
               "same step uncompiled, for the methods that compile; `fp32` the same step at float32, for the "
               "steps that run bf16. The % is of the GEMM peak of the step's precision. Each method's model is its "
               "cpu profile's for that environment; `(paper profile)` is FSD-MP with the paper's network and loss, "
-              "where its cpu recipe differs (`FSDMPPlanner.profile_env_recipes`).", "",
+              "where its cpu recipe differs (planners/fsdmp/recipes.py).", "",
               "| method | env | N | params | compiled | precision | step (ms) | GFLOP/s | % of GEMM peak "
               "| eager step (ms) | fp32 step (ms) |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]

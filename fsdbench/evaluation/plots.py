@@ -109,25 +109,36 @@ def environment_figure(env: Environment, setting: str, q=None, trajs=None, title
     return fig
 
 
-def cross_resolution_figure(planner, env: Environment, setting: str, starts, goals, Ns=(50, 64, 1024, 2000),
-                            samples: int = 20, queries=(0, 0, 1, 1)):
-    """The paper's cross-resolution figure: one model sampled at several N over the environment."""
+def cross_resolution_figure(planner, env: Environment, setting: str, start, goal, Ns=(50, 64, 1024, 2000),
+                            samples: int = 20, query: int = 0):
+    """The paper's cross-resolution figure: one model sampled for one query at several N; valid
+    samples in blue, invalid in orange (legend), each panel titled with its valid rate."""
+    from matplotlib.lines import Line2D
+
     from fsdbench.geometry.validity import ValidityChecker
     from fsdbench.planner import Problem
 
     plt = _mpl()
-    fig, axes = plt.subplots(1, len(Ns), figsize=(4 * len(Ns), 4.2))
+    fig, axes = plt.subplots(1, len(Ns), figsize=(4 * len(Ns), 4.6))
     checker = ValidityChecker(env, setting)
-    for ax, N, q in zip(np.atleast_1d(axes), Ns, queries, strict=False):
+    guided = setting == "extra"
+    for ax, N in zip(np.atleast_1d(axes), Ns, strict=True):
         draw_obstacles_2d(ax, env, setting)
-        trajs = planner.plan(Problem(env, setting, starts[q], goals[q]), samples, N, guide=setting == "extra")
+        trajs = planner.plan(Problem(env, setting, start, goal), samples, N, guide=guided)
         ok = checker.check(trajs).valid
         for t, v in zip(trajs, ok, strict=True):
             ax.plot(t[:, 0], t[:, 1], lw=0.8, color="tab:blue" if v else "tab:orange", alpha=0.8)
-        ax.plot(*starts[q], "go")
-        ax.plot(*goals[q], "r*", markersize=10)
-        ax.set_title(f"N={N}, query {q}: {ok.mean():.0%} valid")
-    fig.tight_layout()
+        ax.plot(*start, "go")
+        ax.plot(*goal, "r*", markersize=10)
+        ax.set_title(f"N={N}: {ok.mean():.0%} valid")
+    handles = [Line2D([], [], color="tab:blue", label="valid sample"),
+               Line2D([], [], color="tab:orange", label="invalid sample"),
+               Line2D([], [], color="g", marker="o", ls="", label="start"),
+               Line2D([], [], color="r", marker="*", ls="", markersize=10, label="goal")]
+    fig.legend(handles=handles, loc="lower center", ncol=4, frameon=False)
+    fig.suptitle(f"{planner.name} on {env.name}, {setting} setting{' (guided)' if guided else ''}, query {query}: "
+                 f"one model sampled at every N")
+    fig.tight_layout(rect=(0, 0.06, 1, 0.95))
     return fig
 
 

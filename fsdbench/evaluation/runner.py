@@ -30,13 +30,15 @@ class EvalSpec:
 
 
 def parse_methods(spec: str) -> list[str]:
-    """`all`, `ablation` or a comma-separated list of method specs (`fsdmp`, `fsdmp@set-width128`)."""
+    """`all` (Table I's planners: the paper's and the extensions), `ablation` (Table II's) or a
+    comma-separated list of method specs (`fsdmp`, `fsdmp@width128`)."""
+    from fsdbench.evaluation.tables import ABL_METHODS, method_block
     from fsdbench.registry import get_method_class, planner_names
 
     if spec == "all":
-        return [m for m in planner_names() if m != "linear" and not m.startswith("fsdmp-")]
+        return [m for m in planner_names() if method_block(m) in ("paper", "extension")]
     if spec == "ablation":
-        return [m for m in planner_names() if m == "fsdmp" or m.startswith("fsdmp-")]
+        return [m for m in planner_names() if m in ABL_METHODS]
     names = [m.strip() for m in spec.split(",") if m.strip()]
     for m in names:
         get_method_class(m)

@@ -89,3 +89,37 @@ class ResultStore:
         merged = merged.sort_values(list(self.ROW_KEY))
         atomic_write_bytes(path, merged.to_csv(index=False).encode())
         return int(stale.sum()), len(merged)
+
+
+LAST_STORE = "last_store.json"  # in the work directory: which store the last eval / reproduce wrote
+
+
+def record_last_store(root: Path, profile: str | None = None) -> None:
+    """Remember `root` as the store the last `eval` (or `reproduce --profile P`) wrote here."""
+    from fsdbench.runtime import workdir
+
+    path = workdir() / LAST_STORE
+    known = json.loads(path.read_text()) if path.is_file() else {}
+    known["last"] = str(Path(root).resolve())
+    if profile:
+        known[profile] = known["last"]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, (json.dumps(known, indent=1) + "\n").encode())
+
+
+def last_store(profile: str | None = None) -> Path | None:
+    """The store the last `eval` or `reproduce` wrote in this work directory (that of `reproduce
+    --profile P` when `profile` is given), else <workdir>/store when it exists, else the released
+    results/per_query.csv; None for a profile nothing was reproduced with."""
+    from fsdbench.runtime import workdir
+
+    path = workdir() / LAST_STORE
+    try:
+        known = json.loads(path.read_text()) if path.is_file() else {}
+    except json.JSONDecodeError:
+        raise UserError(f"{path} is corrupt; delete it (the stores it points to are untouched)") from None
+    if profile is not None:
+        return Path(known[profile]) if profile in known else None
+    if "last" in known:
+        return Path(known["last"])
+    return workdir() / "store" if (workdir() / "store").is_dir() else Path("results") / "per_query.csv"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from functools import cache
 from importlib import resources
 
 import numpy as np
@@ -13,31 +14,58 @@ from fsdbench.registry import get_env, split_method
 
 ENVS = ("simple2d", "dense2d", "spheres3d", "warehouse")
 ENV_TITLES = {"simple2d": "Simple2D", "dense2d": "Dense2D", "spheres3d": "Spheres3D", "warehouse": "Warehouse"}
+#: the paper's Table I methods, in its order; the other registered planners form a second block
 BENCH_METHODS = ("gpmp", "mpd", "mpd-retrain", "mpd-spline", "fsdmp")
 METHOD_TITLES = {"gpmp": "GPMP", "mpd": "MPD", "mpd-retrain": "MPD-Retrain", "mpd-spline": "MPD-Spline",
-                 "fsdmp": "FSD-MP", "fsdmp-fno": "FNO", "fsdmp-white": "White Noise", "fsdmp-unet": "UNet"}
+                 "fsdmp": "FSD-MP", "fsdmp-cl": "FSD-MP-CL", "fsdmp-fno": "FNO", "fsdmp-white": "White Noise",
+                 "fsdmp-unet": "UNet"}
 BENCH_COLS = [("train", 64), ("train", 1024), ("extra", 64), ("extra", 1024)]
 ABL_METHODS = ("fsdmp", "fsdmp-fno", "fsdmp-white", "fsdmp-unet")
 ABL_ENVS = ("dense2d", "warehouse")
 ABL_N = (32, 64, 256, 512, 1024)
 # cells the paper marks "--": a method that does not apply at that N
 NOT_APPLICABLE = {("mpd", 1024), ("mpd-retrain", 64)}
+#: Table I's blocks: the paper's methods, the other registered planners, probe models
+BLOCK_TITLES = {"paper": "the paper's methods", "extension": "beyond the paper",
+                "probe": "probe models (not part of the benchmark)"}
 
 
 def method_title(method: str) -> str:
-    """The display name of a method spec: `FSD-MP`, or `FSD-MP [set-width128]` for a probe model."""
-    base, tag = split_method(method)
-    return METHOD_TITLES.get(base, base) + (f" [{tag}]" if tag else "")
+    """The display name of a method: `FSD-MP`, or a probe's label (`fsdmp@width128`) as it is."""
+    return METHOD_TITLES.get(method, method)
 
 
-def bench_methods(agg: pd.DataFrame, env: str | None = None) -> list[str]:
-    """Table I's methods, each followed by its probe models (`fsdmp@<tag>`) that have rows (in `env`)."""
+@cache
+def method_block(method: str) -> str:
+    """Where a stored method belongs: "paper" (the paper's Table I methods), the planner's own
+    `table_block` otherwise ("extension", "ablation" for Table II's variants, "reference" for a
+    sanity planner that `eval --methods all` leaves out), or "probe" (a probe model, `name@tag`, or
+    a name no installed planner has)."""
+    from fsdbench.registry import get_planner_class, planner_names
+
+    if method in BENCH_METHODS:
+        return "paper"
+    if split_method(method)[1] or method not in planner_names():
+        return "probe"
+    return get_planner_class(method).table_block
+
+
+def bench_methods(agg: pd.DataFrame, env: str | None = None, include_probes: bool = False) -> dict[str, list[str]]:
+    """Table I's methods per block: the paper's five always, then the other registered planners with
+    rows (in `env`), then the probe models with rows when `include_probes`."""
     present = sorted(set(agg.method if env is None else agg[agg.env == env].method)) if len(agg) else []
-    probes = [(split_method(spec), spec) for spec in present]
-    out = []
-    for base in BENCH_METHODS:
-        out += [base] + [spec for (name, tag), spec in probes if name == base and tag]
-    return out
+    blocks = {"paper": list(BENCH_METHODS),
+              "extension": [m for m in present if method_block(m) in ("extension", "reference")]}
+    if include_probes:
+        blocks["probe"] = [m for m in present if method_block(m) == "probe"]
+    return blocks
+
+
+def probe_rows(rows: pd.DataFrame) -> pd.DataFrame:
+    """The rows of probe models (`method_block` "probe"), which the default tables leave out."""
+    if rows is None or not len(rows):
+        return rows
+    return rows[[method_block(m) == "probe" for m in rows.method]]
 
 
 def aggregate(rows: pd.DataFrame) -> pd.DataFrame:
@@ -55,8 +83,16 @@ def aggregate(rows: pd.DataFrame) -> pd.DataFrame:
                         success=100 * succ.mean(), valid=100 * val.mean(),
                         success_lo=100 * lo_s, success_hi=100 * hi_s, valid_lo=100 * lo_v, valid_hi=100 * hi_v,
                         queries=n, samples=int(g["samples"].sum()),
-                        plan_seconds=float(g["plan_seconds"].mean()) if "plan_seconds" in g else math.nan))
+                        plan_seconds=float(g["plan_seconds"].mean()) if "plan_seconds" in g else math.nan,
+                        **_model_of(g)))
     return pd.DataFrame(out)
+
+
+def _model_of(cell: pd.DataFrame) -> dict:
+    """The model behind a cell's rows: checkpoint id(s) and training steps ("" / NaN: no model)."""
+    ids = sorted(cell["checkpoint_id"].dropna().astype(str).unique()) if "checkpoint_id" in cell else []
+    steps = cell["checkpoint_step"].dropna() if "checkpoint_step" in cell else pd.Series(dtype=float)
+    return {"model": "+".join(ids), "train_steps": float(steps.max()) if len(steps) else math.nan}
 
 
 def mixed_cells(rows: pd.DataFrame) -> list[str]:
@@ -92,51 +128,61 @@ def _fmt(v) -> str:
 
 
 def _cell(agg, env, method, setting, N, field, paper=None):
-    base = split_method(method)[0]  # a probe model is compared with its planner's paper figure
-    if (base, N) in NOT_APPLICABLE:
+    """`ours [95 % interval]`, with `(paper, difference)` when `paper` is given; `--` where the
+    paper's table marks the cell not applicable, `n/r` where it has no rows."""
+    if (method, N) in NOT_APPLICABLE:
         return "--"
     m = agg[(agg.env == env) & (agg.method == method) & (agg.setting == setting) & (agg.N == N)]
-    ours = "n/r" if not len(m) else f"{m.iloc[0][field]:.1f}"
+    if not len(m):
+        ours = "n/r"
+    else:
+        r = m.iloc[0]
+        ours = f"{r[field]:.1f} [{r[field + '_lo']:.1f}, {r[field + '_hi']:.1f}]"
+    pv = paper_figure(paper, env, method, setting, N, field)
     if paper is None:
         return ours
-    p = paper[(paper.env == env) & (paper.method == base) & (paper.N == N)]
-    if "setting" in paper:
-        p = p[p.setting == setting]
-    pv = p.iloc[0][field] if len(p) else math.nan
-    if not len(m) or pv is None or (isinstance(pv, float) and math.isnan(pv)):
+    if not len(m) or math.isnan(pv):
         return f"{ours} ({_fmt(pv)})"
     return f"{ours} ({_fmt(pv)}, {m.iloc[0][field] - pv:+.1f})"
 
 
-def benchmark_table(agg: pd.DataFrame, vs_paper: bool = False) -> pd.DataFrame:
+def paper_figure(paper: pd.DataFrame | None, env: str, method: str, setting: str, N: int, field: str) -> float:
+    """The paper's figure for a cell (NaN where it has none or `paper` is None)."""
+    if paper is None or field not in paper:
+        return math.nan
+    p = paper[(paper.env == env) & (paper.method == method) & (paper.N == N)]
+    if "setting" in paper:
+        p = p[p.setting == setting]
+    v = p.iloc[0][field] if len(p) else math.nan
+    return math.nan if v is None else float(v)
+
+
+def benchmark_table(agg: pd.DataFrame, vs_paper: bool = True, include_probes: bool = False
+                    ) -> dict[str, pd.DataFrame]:
+    """Table I, one frame per block (`bench_methods`); blocks without rows are left out."""
     paper = paper_tables()[0] if vs_paper else None
-    recs = []
+    recs: dict[str, list] = {}
     for env in ENVS:
-        for method in bench_methods(agg, env):
-            rec = {"Env": ENV_TITLES[env], "Method": method_title(method)}
-            for setting, N in BENCH_COLS:
-                group = "Train" if setting == "train" else "Extra"
-                for field, title in (("success", "Succ."), ("valid", "Valid")):
-                    rec[f"{group} N={N} {title}"] = _cell(agg, env, method, setting, N, field, paper)
-            recs.append(rec)
-    return pd.DataFrame(recs)
+        for block, methods in bench_methods(agg, env, include_probes).items():
+            for method in methods:
+                rec = {"Env": ENV_TITLES[env], "Method": method_title(method)}
+                for setting, N in BENCH_COLS:
+                    group = "Train" if setting == "train" else "Extra"
+                    for field, title in (("success", "Succ."), ("valid", "Valid")):
+                        rec[f"{group} N={N} {title}"] = _cell(agg, env, method, setting, N, field,
+                                                              paper if block == "paper" else None)
+                recs.setdefault(block, []).append(rec)
+    return {block: pd.DataFrame(r) for block, r in recs.items()}
 
 
-def ablation_method(method: str, env: str, tags: dict[str, str] | None = None) -> str:
-    """The stored name of an ablation row: the variant itself, or its model tagged `tags[env]`
-    (a Table II half trained with other settings than the variants' current defaults)."""
-    return f"{method}@{tags[env]}" if tags and env in tags else method
-
-
-def ablation_table(agg: pd.DataFrame, vs_paper: bool = False, tags: dict[str, str] | None = None) -> pd.DataFrame:
+def ablation_table(agg: pd.DataFrame, vs_paper: bool = True) -> pd.DataFrame:
     paper = paper_tables()[1] if vs_paper else None
     recs = []
     for method in ABL_METHODS:
         rec = {"Method": METHOD_TITLES[method]}
         for env in ABL_ENVS:
             for N in ABL_N:
-                rec[f"{ENV_TITLES[env]} N={N}"] = _cell(agg, env, ablation_method(method, env, tags), "train", N,
-                                                        "valid", paper)
+                rec[f"{ENV_TITLES[env]} N={N}"] = _cell(agg, env, method, "train", N, "valid", paper)
         recs.append(rec)
     return pd.DataFrame(recs)
 
@@ -151,11 +197,9 @@ def compare_table(agg: pd.DataFrame) -> pd.DataFrame:
     paper = paper_tables()[0]
     recs = []
     order = {e: i for i, e in enumerate(ENVS)}
-    cells = agg[agg.method.isin(bench_methods(agg))].assign(_env=lambda d: d.env.map(order))
+    cells = agg[agg.method.map(method_block) == "paper"].assign(_env=lambda d: d.env.map(order))
     for r in cells.sort_values(["_env", "method", "setting", "N"]).itertuples():
-        base = split_method(r.method)[0]
-        p = paper[(paper.env == r.env) & (paper.method == base) & (paper.setting == r.setting) & (paper.N == r.N)]
-        p_succ, p_valid = (p.iloc[0]["success"], p.iloc[0]["valid"]) if len(p) else (math.nan, math.nan)
+        p_succ, p_valid = (paper_figure(paper, r.env, r.method, r.setting, r.N, f) for f in ("success", "valid"))
         recs.append({"env": ENV_TITLES[r.env], "method": method_title(r.method),
                      "setting": "extra (guided)" if r.setting == "extra" else "train (prior)", "N": int(r.N),
                      "queries × samples": f"{r.queries} × {round(r.samples / r.queries)}",
@@ -166,18 +210,25 @@ def compare_table(agg: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(recs)
 
 
-def long_csv(agg: pd.DataFrame, which: str, tags: dict[str, str] | None = None) -> pd.DataFrame:
-    """The machine-readable form: env,method,setting,N,success,valid,queries,samples (+ intervals)."""
+def long_csv(agg: pd.DataFrame, which: str, include_probes: bool = False) -> pd.DataFrame:
+    """The machine-readable form, one line per cell: env, method, block, setting, N, success and
+    valid with their 95 % intervals, the paper's figures, queries, samples and the model
+    (checkpoint id, training steps)."""
     if not len(agg):
         return agg
+    blocks = agg.method.map(method_block)
     if which == "ablation":
-        wanted = {(env, ablation_method(m, env, tags)) for env in ABL_ENVS for m in ABL_METHODS}
-        agg = agg[np.array([(e, m) in wanted for e, m in zip(agg.env, agg.method, strict=True)]) & (agg.setting == "train")]
-    elif which == "benchmark":
-        agg = agg[agg.method.isin(bench_methods(agg))]
-    cols = ["env", "method", "setting", "N", "success", "valid", "queries", "samples",
-            "success_lo", "success_hi", "valid_lo", "valid_hi", "plan_seconds"]
-    return agg[cols].sort_values(["env", "method", "setting", "N"]).round(3)
+        keep = agg.env.isin(ABL_ENVS) & agg.method.isin(ABL_METHODS) & (agg.setting == "train")
+    else:
+        keep = blocks.isin(["paper", "extension", "reference", *(["probe"] if include_probes else [])])
+    paper = paper_tables()[0 if which == "benchmark" else 1]
+    out = agg[keep].assign(block=blocks[keep])
+    for field in ("success", "valid"):
+        out[f"paper_{field}"] = [paper_figure(paper, r.env, r.method, r.setting, r.N, field)
+                                 if r.block == "paper" or which == "ablation" else math.nan for r in out.itertuples()]
+    cols = ["env", "method", "block", "setting", "N", "success", "valid", "success_lo", "success_hi", "valid_lo",
+            "valid_hi", "paper_success", "paper_valid", "queries", "samples", "model", "train_steps", "plan_seconds"]
+    return out[cols].sort_values(["env", "method", "setting", "N"]).round(3)
 
 
 def to_markdown(df: pd.DataFrame) -> str:
@@ -226,32 +277,49 @@ def select_queries(rows: pd.DataFrame, query_set: str = "reference", queries: in
     return pd.concat(keep).sort_index()
 
 
-def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bool = False,
-           queries: int | None = None, note: str = "", ablation_tags: dict[str, str] | None = None) -> str:
+def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bool = True,
+           queries: int | None = None, note: str = "", include_probes: bool = False) -> str:
     """The tables as text, from the first `queries` queries of every cell (see `first_queries`);
-    `note` is a line under the Markdown titles (e.g. which query set); `ablation_tags` takes Table
-    II's rows of an environment from its models of that tag (`ablation_method`)."""
-    if ablation_tags:
-        tagged = "; ".join(f"{ENV_TITLES[e]}: the variants' models tagged `{t}`" for e, t in ablation_tags.items())
-        note = f"{note}\n\n{tagged}." if note else f"{tagged}."
+    `note` is a line under the Markdown titles (e.g. which query set)."""
     agg = aggregate(first_queries(rows, queries))
     if which == "compare":
         return to_markdown(compare_table(agg))
     parts = []
     for w in (["benchmark", "ablation"] if which == "all" else [which]):
         if fmt == "csv":
-            parts.append(long_csv(agg, w, ablation_tags).to_csv(index=False))
+            parts.append(long_csv(agg, w, include_probes).to_csv(index=False))
             continue
-        df = benchmark_table(agg, vs_paper) if w == "benchmark" else ablation_table(agg, vs_paper, ablation_tags)
+        blocks = (benchmark_table(agg, vs_paper, include_probes) if w == "benchmark"
+                  else {"paper": ablation_table(agg, vs_paper)})
         title = ("Table I: success / valid rate (%) per environment, method, setting and N"
                  if w == "benchmark" else "Table II: valid rate (%) across N, prior only")
         if fmt == "latex":
-            parts.append(to_latex(df, title))
-        else:
-            cells = " Cells: ours (paper, difference)." if vs_paper else ""
-            header = f"'--': not applicable; 'n/r': not run yet.{cells}" + (f"\n\n{note}" if note else "")
-            parts.append(f"### {title}\n\n{header}\n\n" + to_markdown(df))
+            parts += [to_latex(df, f"{title}: {BLOCK_TITLES[b]}" if w == "benchmark" else title)
+                      for b, df in blocks.items()]
+            continue
+        cells = "ours [95 % interval] (paper, difference)" if vs_paper else "ours [95 % interval]"
+        header = f"Cells: {cells}; '--': not applicable; 'n/r': not run yet." + (f"\n\n{note}" if note else "")
+        body = [to_markdown(df) if w == "ablation" else f"#### {BLOCK_TITLES[b].capitalize()}\n\n" + to_markdown(df)
+                for b, df in blocks.items()]
+        parts.append(f"### {title}\n\n{header}\n\n" + "\n".join(body) + models_note(agg, w, include_probes))
     return "\n".join(parts)
+
+
+def models_note(agg: pd.DataFrame, which: str, include_probes: bool = False) -> str:
+    """Under a Markdown table: per (env, method), the queries × samples of its cells, the training
+    steps and the checkpoint id of its model."""
+    cells = long_csv(agg, which, include_probes)
+    if not len(cells):
+        return ""
+    lines = ["| Env | Method | queries × samples per cell | training steps | model |", "|---|---|---|---|---|"]
+    order = {e: i for i, e in enumerate(ENVS)}
+    for (_, env, method), g in cells.assign(_e=cells.env.map(order)).groupby(["_e", "env", "method"]):
+        per = sorted({f"{int(r.queries)} × {round(r.samples / r.queries)}" for r in g.itertuples()})
+        steps = "--" if g.train_steps.isna().all() else f"{int(g.train_steps.max()):,}"
+        models = sorted({m for ms in g.model if ms for m in ms.split("+")}) or ["none (no training)"]
+        lines.append(f"| {ENV_TITLES.get(env, env)} | {method_title(method)} | {', '.join(per)} | {steps} | "
+                     f"{', '.join(models)} |")
+    return "\nEach cell's queries, samples and model (checkpoint id):\n\n" + "\n".join(lines) + "\n"
 
 
 def endpoint_clearance_split(rows: pd.DataFrame, clearance: float) -> pd.DataFrame:

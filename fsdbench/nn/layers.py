@@ -32,10 +32,9 @@ def endpoint_line(u: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
 # The spectral layers below take features batch-major, u [B, N, c], the layout of the lift, the
 # pointwise layers and the projection, so the operator never transposes its features. The analysis
 # and synthesis are one sine matrix applied to every sample (a broadcast batched GEMM, B products of
-# (K+2) × N by N × c): measured faster here than one (K+2) × N by N × B·c GEMM on grid-major
-# features, 0.40 against 0.71 ms (analysis) and 0.27 against 0.95 ms (synthesis) at B = 128,
-# N = 64, c = 64 on 2 threads (results/RESULTS.md item 31): each sample's block stays in cache.
-# Only the per-mode mixing wants mode-major coefficients, a transposed copy of K·B·c numbers.
+# (K+2) × N by N × c), faster than one GEMM on grid-major features because each sample's block
+# stays in cache (docs/decisions.md: dst-fno-layout). Only the per-mode mixing wants mode-major
+# coefficients, a transposed copy of K·B·c numbers.
 
 class DSTSpectralConv(nn.Module):
     """S⁻¹(R · S(u − line)) + line with a real kernel R ∈ R^{K×c×c} on the first K sine modes.

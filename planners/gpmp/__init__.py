@@ -4,8 +4,8 @@ For n samples: n initial trajectories drawn from the GP prior around the constan
 line (`sample_prior_initialisations`, mp_baselines' standalone GPMP2 initialisation,
 mpd-reference §8.1), each optimised by Levenberg–Marquardt in the query's own setting (training
 obstacles, or training + extra obstacles) with N support states, so N = 1024 optimises 1024 states
-per trajectory. Parameters are the per-robot GPMP2 values of `GPMPConfig.for_robot` (§7.2); the
-support points span the same 5 s at every N (dt = 5/(N − 1)).
+per trajectory. Parameters are the per-robot GPMP2 values of `GPMPConfig.for_robot` (§7.2;
+docs/decisions.md: gpmp-defaults); the support points span the same 5 s at every N (dt = 5/(N − 1)).
 
 By default the n trajectories are optimised one graph each (`joint=False`): each stops on its own
 convergence test and has its own LM damping; `joint=True` puts all of them in one graph (one batched

@@ -10,6 +10,7 @@ from fsdbench.planner import Planner, Problem
 class LinearPlanner(Planner):
     name = "linear"
     description = "Straight line in configuration space from start to goal (reference / smoke test)"
+    table_block = "reference"
 
     def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
         self.check_N(N)

@@ -47,10 +47,8 @@ MPD_N = 64
 N_DIFFUSION = 25
 DURATION = 5.0  # trajectory duration (s), mpd-reference §5.1
 #: CPU-profile training budget of mpd-retrain above N = 64 (batch 128, checkpoint/validation every 250
-#: steps). One step at N = 1024 (4.6M parameters, point mass and Panda alike) takes 2.4-3.0 s idle on 2
-#: threads (`fsdbench bench`) and 4.9-6.5 s on one thread beside another job, so 4000 steps are 3-7 h per
-#: environment. The models in results/ ran --steps 1000 (81 min each) and still sample noise. Override
-#: with --steps.
+#: steps): a time budget, several hours per environment at N = 1024; override with --steps
+#: (docs/decisions.md: mpd-retrain-cpu).
 RETRAIN_CPU_STEPS = 4000
 
 
@@ -341,6 +339,7 @@ class MPDPlanner(LearnedPlanner):
     def train_config(cls, profile: str, N: int, steps, eval_every, seed):
         from fsdbench.diffusion.training import TrainConfig
 
+        # the profile's budget (cpu: 20,000 steps) unless --steps (docs/decisions.md: mpd-cpu-steps)
         return TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed)
 
     @classmethod

@@ -288,6 +288,7 @@ class MPDSplinePlanner(LearnedPlanner):
         desired = int(model_overrides.pop("n_control_points", default_control_points(env_name)))
         n_learn = learnable_count(desired)
         arch = {**cls.architecture(env), **model_overrides}
+        # the profile's budget (cpu: 20,000 steps) unless --steps (docs/decisions.md: mpd-spline-cpu)
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed)
         data = training_dataset(env_name, dataset_profile or profile, contexts)
         trajs = data.at_resolution(int(N)).astype(np.float64)  # N = 64: the stored trajectories
