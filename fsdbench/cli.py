@@ -381,6 +381,48 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
 
 
 @app.command()
+def release(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"),
+            env: str = typer.Option(..., "--env"),
+            N: int = typer.Option(None, "--N", help="the model's resolution (per-N planners: mpd-retrain)"),
+            precision: str = typer.Option("auto", "--precision",
+                                          help="auto (the cheapest within 1 point of fp32 on the validation "
+                                               "queries) | fp32 | fp16 | bf16"),
+            workdir: Path = WorkdirOpt):
+    """Ship a trained work-directory model: its EMA weights (safetensors) and manifest into
+    results/models/<method>/<env>[-N<N>]/, after checking that it loads and plans."""
+    _set_workdir(workdir)
+    from fsdbench import shipped
+    from fsdbench.registry import get_env
+
+    get_env(env)
+    shipped.release_model(method, env, N, precision, console=_console())
+
+
+@app.command()
+def models():
+    """List the shipped models: budget, storage, and the table cells they back."""
+    from rich.table import Table
+
+    from fsdbench import shipped
+
+    found = shipped.shipped_models()
+    if not found:
+        raise UserError(f"no shipped models under {shipped.root()}")
+    cells = shipped.backed_cells()
+    t = Table(title=f"shipped models ({shipped.root()})")
+    for col in ("method", "env", "parameters", "MB", "precision", "steps", "train min", "host CPU", "sha256",
+                "cells backed"):
+        t.add_column(col)
+    for directory, m in found:
+        budget = m.get("budget", {})
+        t.add_row(m.get("method", directory.parent.name), directory.name, f"{m.get('parameters', 0):,}",
+                  f"{m.get('weights_bytes', 0) / 1e6:.2f}", m.get("precision", "?"), f"{budget.get('steps', '?'):,}",
+                  f"{budget.get('train_minutes', '?')}", str(budget.get("host_cpu", "?")),
+                  m.get("weights_sha256", "")[:12], cells.get(m.get("weights_sha256", "")[:16], "none"))
+    _console().print(t)
+
+
+@app.command()
 def plan(method: str = typer.Option(..., "--method", help="a planner, or planner@tag for a probe model "
                                     "(the models/<planner>/<env>-<tag> that `train --set` wrote)"),
          env: str = typer.Option(..., "--env"),
@@ -429,6 +471,7 @@ def plan(method: str = typer.Option(..., "--method", help="a planner, or planner
     guided = (setting == "extra") if guide is None else guide
     if getattr(planner, "learned", False):
         planner.load()
+        _console().print(f"model: {planner.model_origin}")
     t0 = time.perf_counter()
     trajs = planner.plan(problem, samples, N, guide=guided)
     dt = time.perf_counter() - t0
@@ -461,9 +504,10 @@ def diagnose(method: str = typer.Argument("fsdmp", help="fsdmp or one of its var
     if paths < 1:
         raise UserError("--paths must be at least 1")
     planner = make_planner(method, e)
+    console = _console()
+    console.print(f"model: {planner.model_origin}")
     x, q_s, q_g = diagnostics.training_paths(planner, paths, seed)
     steps, eta = planner.ddim_steps, planner.eta
-    console = _console()
     chain = Table(title=f"{method} on {env}: chain begun from {len(x)} noised training paths "
                         f"({steps} steps, eta {eta})")
     for col in ("start step", "t", "valid"):
@@ -683,14 +727,19 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
     e = get_env(env)
     if what in ("cross-resolution", "all") and e.robot.dof == 2:
         s, g = queries.load(e, "eval", 1)
-        fig = plots.cross_resolution_figure(make_planner(method, e), e, "extra", s[0], g[0], samples=samples)
+        planner = make_planner(method, e)
+        console.print(f"model: {planner.model_origin}")
+        fig = plots.cross_resolution_figure(planner, e, "extra", s[0], g[0], samples=samples)
         fig.savefig(out / f"cross_resolution_{env}.png", dpi=110)
         console.print(f"wrote {out / f'cross_resolution_{env}.png'}")
     if what in ("samples", "all"):
         from fsdbench.planner import Problem
 
         s, g = queries.load(e, "eval", 1)
-        trajs = make_planner(method, e).plan(Problem(e, "train", s[0], g[0]), samples, 64)
+        planner = make_planner(method, e)
+        if getattr(planner, "learned", False):
+            console.print(f"model: {planner.model_origin}")
+        trajs = planner.plan(Problem(e, "train", s[0], g[0]), samples, 64)
         plots.environment_figure(e, "train", trajs=trajs, title=f"{method} on {env}, query 0").savefig(
             out / f"samples_{method}_{env}.png", dpi=110)
         console.print(f"wrote {out / f'samples_{method}_{env}.png'}")

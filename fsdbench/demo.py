@@ -20,4 +20,5 @@ def run(console) -> None:
         proc = subprocess.run([sys.executable, "-m", "fsdbench.cli", *args])
         if proc.returncode != 0:
             raise SystemExit(proc.returncode)
-    console.print(f"demo finished in {time.time() - t0:.1f} s")
+    console.print(f"demo finished in {time.time() - t0:.1f} s; `fsdbench table --workdir runs/demo` prints its "
+                  "tables again, `fsdbench table` the released ones (results/per_query.csv)")

@@ -41,7 +41,7 @@ class LearnedPlanner(Planner):
 
     def __init__(self, env, checkpoint: Path | None = None, **options):
         super().__init__(env, **options)
-        self.checkpoint_path = checkpoint or model_dir(self.name, env.name, self.tag_for(options)) / "last.pt"
+        self.checkpoint_path = checkpoint or resolve_model_path(self.name, env.name, self.tag_for(options))
         self._model = None
         self._ckpt = None
 
@@ -63,24 +63,16 @@ class LearnedPlanner(Planner):
 
     def load(self):
         if self._model is None:
-            from fsdbench.diffusion.checkpoint import load_checkpoint
-            from fsdbench.diffusion.training import load_model
-            from fsdbench.runtime import torch_setup
-
-            torch_setup()
-            if not self.checkpoint_path.exists():
-                raise UserError(f"no trained {self.name} model for {self.env.name} ({self.checkpoint_path}); "
-                                f"run `{self.train_command(self.env.name, **self.options)}`")
-            ck = load_checkpoint(self.checkpoint_path)
-            if ck.get("env") != self.env.name:
-                raise UserError(f"checkpoint {self.checkpoint_path} was trained on '{ck.get('env')}', "
-                                f"not '{self.env.name}'")
-            try:
-                self._model = load_model(ck)
-            except (KeyError, RuntimeError, TypeError) as exc:
-                raise CorruptArtifact(f"checkpoint {self.checkpoint_path} cannot rebuild its model: {exc}") from None
-            self._ckpt = ck
+            self._model, self._ckpt = load_model_file(self, self.checkpoint_path,
+                                                      self.train_command(self.env.name, **self.options))
         return self._model
+
+    @property
+    def model_origin(self) -> str:
+        """Which model the planner plans with: work directory or shipped, path, sha256 prefix."""
+        self.load()
+        where = "shipped" if self._ckpt.get("origin") == "shipped" else "work directory"
+        return f"{self.name} {self.env.name}: {where} model {self.checkpoint_path} (sha256 {self._ckpt['sha256'][:12]})"
 
     def sampling_inputs(self, problem, n_samples: int):
         """(generator seeded by the `seed` option, q_s [n, dof], q_g [n, dof]) for a batched sampler."""
@@ -119,6 +111,47 @@ class LearnedPlanner(Planner):
         """The first 16 hex digits of the loaded checkpoint's SHA-256 (its identity in the results store)."""
         self.load()
         return self._ckpt["sha256"][:16]
+
+
+def resolve_model_path(method: str, env_name: str, tag: str = "") -> Path:
+    """The model a planner uses: the work directory's checkpoint when it exists, else the shipped
+    model's directory (`fsdbench.shipped`) when there is one, else the work directory's path
+    (which `load_model_file` then reports as missing)."""
+    from fsdbench import shipped
+
+    work = model_dir(method, env_name, tag) / "last.pt"
+    if work.exists():
+        return work
+    ship = shipped.model_path(method, env_name, tag)
+    return ship if (ship / shipped.MANIFEST).exists() else work
+
+
+def load_model_file(planner, path: Path, command: str, what: str = ""):
+    """(model, checkpoint record) from a work-directory checkpoint or a shipped model directory;
+    UserError naming `command` when there is neither, CorruptArtifact when the file or its model
+    cannot be read."""
+    from fsdbench import shipped
+    from fsdbench.diffusion.checkpoint import load_checkpoint
+    from fsdbench.diffusion.training import load_model
+    from fsdbench.runtime import torch_setup
+
+    torch_setup()
+    path = Path(path)
+    if path.is_dir():
+        ck = shipped.load(path)
+    elif not path.exists():
+        raise UserError(f"no trained {planner.name} model for {planner.env.name}{what} ({path}); run `{command}`")
+    else:
+        ck = load_checkpoint(path)
+    if not isinstance(ck, dict):
+        raise CorruptArtifact(f"checkpoint {path} does not hold a checkpoint record")
+    if ck.get("env") != planner.env.name:
+        raise UserError(f"model {path} was trained on '{ck.get('env')}', not '{planner.env.name}'")
+    try:
+        model = load_model(ck)
+    except (KeyError, RuntimeError, TypeError, ValueError, AttributeError, ImportError) as exc:
+        raise CorruptArtifact(f"model {path} cannot rebuild its model: {exc}") from None
+    return model, ck
 
 
 def split_train_val(full: dict, context: np.ndarray, seed: int) -> tuple[dict, dict]:

@@ -314,8 +314,12 @@ def test_plan_linear(cli):
 @uses("eval-space-separated-N")
 def test_eval_takes_space_separated_resolutions(cli):
     """`fsdbench eval --N 64 1024` (the documented usage) evaluates both resolutions."""
-    ok(cli("eval-space-separated-N"))
+    res = ok(cli("eval-space-separated-N"))
     assert sorted(p.name for p in (cli.data / "store/simple2d/train/linear").iterdir()) == ["N1024", "N64"]
+    # stdout is a pipe here: one plain line per finished cell, with its rate and ETA, no live bar
+    for N in (64, 1024):
+        line = next(x for x in res.stdout.splitlines() if x.startswith(f"simple2d linear train N={N}: 2/2 "))
+        assert "/s" in line and "ETA" in line
 
 
 # ---- user mistakes: exit code 2, one line on stderr ---------------------------------------------------

@@ -243,15 +243,19 @@ def test_tables_from_hand_made_store():
         .startswith("100.0 [")
 
 
-def test_reproduce_smoke_end_to_end(workdir, tmp_path):
-    """A smoke `reproduce` on simple2d: dataset, training, evaluation, tables with the paper's layout."""
+def test_reproduce_smoke_end_to_end_then_table_finds_its_store(workdir, tmp_path):
+    """A smoke `reproduce` on simple2d of every Table I planner: dataset, training, evaluation,
+    tables with the paper's layout; then `fsdbench table` with no --store reads that run's store,
+    says so, and its CSV has the simple2d rows of the paper's five methods and of fsdmp-cl."""
     from rich.console import Console
+    from typer.testing import CliRunner
 
     from fsdbench import reproduce
+    from fsdbench.cli import app
     from fsdbench.evaluation.tables import BENCH_METHODS, ENV_TITLES, METHOD_TITLES
 
     out = tmp_path / "results"
-    reproduce.run("smoke", ["simple2d"], out, Console(quiet=True), methods=["fsdmp", "mpd"], workers=2)
+    reproduce.run("smoke", ["simple2d"], out, Console(quiet=True), workers=2)
     md = (out / "table_benchmark.md").read_text()
     header = [line for line in md.splitlines() if line.startswith("| Env |")][0]
     for col in ("Train N=64 Succ.", "Train N=64 Valid", "Train N=1024 Valid", "Extra N=64 Succ.", "Extra N=1024 Valid"):
@@ -260,10 +264,17 @@ def test_reproduce_smoke_end_to_end(workdir, tmp_path):
         for m in BENCH_METHODS:
             assert f"| {env} | {METHOD_TITLES[m]} |" in md
     rows = pd.read_csv(out / "per_query.csv")
-    assert set(rows.method) == {"fsdmp", "mpd"}
+    assert set(rows.method) == {*BENCH_METHODS, "fsdmp-cl"}
     assert set(rows[rows.method == "mpd"].N) == {64}  # MPD is refused at N=1024 ("--" in the table)
     assert (out / "README.md").read_text().count("fsdbench ") >= 3
-
+    csv = tmp_path / "table.csv"
+    res = CliRunner().invoke(app, ["table", "--which", "benchmark", "--format", "csv", "--out", str(csv)])
+    assert res.exit_code == 0, res.output
+    assert f"store: {(out / 'store').resolve()}" in res.output
+    table = pd.read_csv(csv)
+    assert set(table[table.env == "simple2d"].method) == {*BENCH_METHODS, "fsdmp-cl"}
+    again = CliRunner().invoke(app, ["table", "--which", "benchmark", "--profile", "smoke"])
+    assert again.exit_code == 0 and f"store: {(out / 'store').resolve()}" in again.output
 
 def test_rows_of_another_checkpoint_are_redone(tmp_path):
     """A retrained model's evaluation must not reuse rows produced by the previous checkpoint."""
@@ -389,3 +400,22 @@ def test_plot_curves_overlays_several_methods_against_training_time(tmp_path, mo
     assert (out / "learning_curve_fsdmp_vs_mpd-spline_simple2d.png").stat().st_size > 0
     missing = runner.invoke(app, ["plot", "curves", "--env", "simple2d", "--method", "fsdmp,mpd", "--out", str(out)])
     assert isinstance(missing.exception, UserError) and "no training log for mpd" in str(missing.exception)
+
+
+def test_progress_off_a_terminal_prints_plain_lines_with_rate_and_eta():
+    """Piped output: a long stage prints a line when a task finishes (and at most one per interval
+    before), with done/total, its fields, the rate and the ETA; no escape codes."""
+    from rich.console import Console
+
+    from fsdbench.runtime import PlainProgress, progress_bar
+
+    buf = io.StringIO()
+    console = Console(file=buf, width=80)
+    with progress_bar(console, True, "loss {task.fields[loss]}") as bar:
+        assert isinstance(bar, PlainProgress)
+        task = bar.add_task("train", total=3, loss="-")
+        for step in (1, 2, 3):
+            bar.update(task, completed=step, loss=f"{0.1 * step:.2f}")
+    lines = buf.getvalue().splitlines()
+    assert lines[-1].startswith("train: 3/3 loss 0.30 | ") and "/s" in lines[-1] and "ETA 0 s" in lines[-1]
+    assert len(lines) == 1 and "\x1b" not in buf.getvalue()  # finished within the interval: one line

@@ -56,7 +56,7 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
     from fsdbench.runtime import git_commit, progress_bar, torch_setup
 
     torch_setup()
-    notes, written, skipped = [], 0, 0
+    notes, written, skipped, origins = [], 0, 0, set()
     i_shard, n_shard = spec.shard
     commit, host = git_commit(), platform.node()
     with progress_bar(console, progress, "valid {task.fields[valid]}") as bar:
@@ -85,6 +85,9 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
                             planner.check_N(N)  # per-N planners (mpd-retrain) select their model here
                             if getattr(planner, "learned", False):
                                 planner.load()
+                                if console is not None and planner.model_origin not in origins:
+                                    origins.add(planner.model_origin)
+                                    console.print(f"model: {planner.model_origin}", markup=False, highlight=False)
                         except UserError as exc:
                             notes.append(f"{label}: {exc}")
                             continue

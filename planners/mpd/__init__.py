@@ -36,7 +36,9 @@ from fsdbench.diffusion.normalize import from_unit, to_unit
 from fsdbench.errors import CorruptArtifact, UserError
 from fsdbench.learned import (
     LearnedPlanner,
+    load_model_file,
     model_dir,
+    resolve_model_path,
     split_train_val,
     training_dataset,
     training_meta,
@@ -234,28 +236,6 @@ class MPDGuide:
 
 
 # ---- checkpoint loading --------------------------------------------------------------------------
-def load_planner_model(planner, path, command: str, what: str):
-    """(model, checkpoint) from `path`; UserError naming `command` when missing, CorruptArtifact when
-    the file or its model cannot be read."""
-    from fsdbench.diffusion.checkpoint import load_checkpoint
-    from fsdbench.diffusion.training import load_model
-    from fsdbench.runtime import torch_setup
-
-    torch_setup()
-    if not path.exists():
-        raise UserError(f"no trained {planner.name} model for {planner.env.name}{what} ({path}); run `{command}`")
-    ck = load_checkpoint(path)
-    if not isinstance(ck, dict):
-        raise CorruptArtifact(f"checkpoint {path} does not hold a checkpoint record")
-    if ck.get("env") != planner.env.name:
-        raise UserError(f"checkpoint {path} was trained on '{ck.get('env')}', not '{planner.env.name}'")
-    try:
-        model = load_model(ck)
-    except (KeyError, RuntimeError, TypeError, ValueError, AttributeError, ImportError) as exc:
-        raise CorruptArtifact(f"checkpoint {path} cannot rebuild its model: {exc}") from None
-    return model, ck
-
-
 def _horizon_hook(planner_cls, env, N: int):
     """Learning-curve hook at the model's own resolution (the core hook also asks for N = 1024)."""
     import time
@@ -427,9 +407,9 @@ class MPDRetrainPlanner(MPDPlanner):
             if self._explicit_checkpoint is not None and N == int(self.options.get("N", self.default_N)):
                 path = self._explicit_checkpoint
             else:
-                path = model_dir(self.name, self.env.name, self.tag_for({"N": N})) / "last.pt"
+                path = resolve_model_path(self.name, self.env.name, self.tag_for({"N": N}))
             cmd = self.train_command(self.env.name, N=N)
-            model, ck = load_planner_model(self, path, cmd, f" at N={N}")
+            model, ck = load_model_file(self, path, cmd, f" at N={N}")
             if getattr(model, "horizon", None) != N:
                 raise CorruptArtifact(f"checkpoint {path} holds a model for N={getattr(model, 'horizon', '?')}, "
                                       f"expected N={N}")

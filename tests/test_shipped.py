@@ -1,0 +1,139 @@
+"""Shipped models (results/models/): lookup, integrity, storage precision, regeneration."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fsdbench import shipped
+from fsdbench.errors import CorruptArtifact
+from fsdbench.registry import get_env, get_planner_class
+
+Q_S, Q_G = np.array([-0.8, -0.75]), np.array([0.8, 0.7])
+
+
+@pytest.fixture(scope="module")
+def smoke_model(smoke_simple2d, tmp_path_factory):
+    """A 60-step smoke fsdmp model of simple2d, trained in the smoke dataset's home."""
+    import os
+
+    home, _ = smoke_simple2d
+    old = os.environ.get("FSDBENCH_HOME")
+    os.environ["FSDBENCH_HOME"] = str(home)
+    try:
+        path = get_planner_class("fsdmp").train("simple2d", profile="smoke", progress=False)
+    finally:
+        if old is None:
+            os.environ.pop("FSDBENCH_HOME")
+        else:
+            os.environ["FSDBENCH_HOME"] = old
+    return path
+
+
+def _ship(checkpoint: Path, models: Path, precision: str) -> Path:
+    from fsdbench.diffusion.checkpoint import load_checkpoint
+
+    dest = models / "fsdmp" / "simple2d"
+    shipped.release(load_checkpoint(checkpoint), dest, precision, {})
+    return dest
+
+
+def _plan(env, **options):
+    from fsdbench.planner import Problem
+
+    planner = get_planner_class("fsdmp")(env, **options)
+    return planner, planner.plan(Problem(env, "train", Q_S, Q_G), 4, 64)
+
+
+@pytest.mark.parametrize("precision", ["fp16", "bf16"])
+def test_half_precision_weights_round_trip_into_the_same_architecture(smoke_model, tmp_path, precision):
+    """Stored in fp16 / bf16, loaded back as fp32 into the architecture the manifest names: every
+    weight within that format's rounding of the original, samples finite, endpoints exact."""
+    import torch
+
+    from fsdbench.diffusion.checkpoint import load_checkpoint
+
+    dest = _ship(smoke_model, tmp_path, precision)
+    manifest = json.loads((dest / shipped.MANIFEST).read_text())
+    assert manifest["precision"] == precision and manifest["weights_bytes"] == (dest / shipped.WEIGHTS).stat().st_size
+    original = load_checkpoint(smoke_model)["ema_state_dict"]
+    back = shipped.load(dest)["ema_state_dict"]
+    assert back.keys() == original.keys()
+    rel = {"fp16": 2 ** -10, "bf16": 2 ** -7}[precision]
+    for k, v in original.items():
+        assert back[k].dtype == v.dtype
+        if v.is_floating_point():
+            torch.testing.assert_close(back[k], v, rtol=rel, atol=1e-4)
+    env = get_env("simple2d")
+    planner, out = _plan(env, checkpoint=dest)
+    assert out.shape == (4, 64, 2) and np.isfinite(out).all()
+    assert np.array_equal(out[:, 0], np.broadcast_to(Q_S, (4, 2))) and np.array_equal(out[:, -1], np.broadcast_to(Q_G, (4, 2)))
+    assert "shipped model" in planner.model_origin and manifest["weights_sha256"][:12] in planner.model_origin
+
+
+def test_work_directory_model_takes_precedence_and_a_corrupted_shipped_file_is_refused(
+        smoke_model, tmp_path, monkeypatch):
+    """With an empty work directory the shipped model plans (and says so); a model trained in the
+    work directory wins and is reported as such; one changed byte of the shipped weights is
+    refused with a one-line error naming the file."""
+    models = tmp_path / "models"
+    dest = _ship(smoke_model, models, "fp32")
+    monkeypatch.setenv("FSDBENCH_MODELS", str(models))
+    monkeypatch.setenv("FSDBENCH_HOME", str(tmp_path / "empty"))
+    env = get_env("simple2d")
+    planner, from_shipped = _plan(env)
+    assert planner.checkpoint_path == dest and "shipped model" in planner.model_origin
+    work = tmp_path / "work"
+    (work / "models" / "fsdmp").mkdir(parents=True)
+    shutil.copytree(smoke_model.parent, work / "models" / "fsdmp" / "simple2d")
+    monkeypatch.setenv("FSDBENCH_HOME", str(work))
+    planner, from_work = _plan(env)
+    assert planner.checkpoint_path == work / "models" / "fsdmp" / "simple2d" / "last.pt"
+    assert "work directory model" in planner.model_origin
+    np.testing.assert_array_equal(from_work, from_shipped)  # fp32 weights: the same samples
+    weights = dest / shipped.WEIGHTS
+    data = bytearray(weights.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    weights.write_bytes(bytes(data))
+    monkeypatch.setenv("FSDBENCH_HOME", str(tmp_path / "empty"))
+    with pytest.raises(CorruptArtifact, match="fails its sha256"):
+        _plan(env)
+    res = subprocess.run([sys.executable, "-m", "fsdbench.cli", "plan", "--method", "fsdmp", "--env", "simple2d",
+                          "--query", "0", "--N", "1024", "--samples", "8"], capture_output=True, text=True)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert res.stderr.strip().splitlines() == [res.stderr.strip()] and str(weights) in res.stderr
+
+
+# one shipped model per robot, re-planned as released: 2 reference queries x 16 samples at N=64 and
+# N=1024, seed 0. Tolerance: 2 of 16 samples per count. The same weights and noise give the same
+# samples; only a sample within float round-off of an obstacle can flip between CPUs whose vector
+# units order sums differently, and the released models put few samples near that boundary.
+REGEN_TOLERANCE = 2
+
+
+@pytest.mark.parametrize("method,env_name", [("fsdmp", "simple2d"), ("fsdmp", "warehouse")])
+def test_shipped_models_regenerate_their_committed_valid_counts(method, env_name, monkeypatch, tmp_path):
+    directory = shipped.root() / method / env_name
+    if not (directory / shipped.MANIFEST).exists():
+        pytest.skip(f"no shipped {method} model for {env_name}")
+    monkeypatch.setenv("FSDBENCH_HOME", str(tmp_path))  # no work-directory model: the shipped one
+    manifest = shipped.read_manifest(directory)
+    planner = get_planner_class(method)(get_env(env_name), seed=manifest["regeneration"]["seed"])
+    assert planner.checkpoint_path == directory
+    counts = shipped.regeneration_counts(planner, get_env(env_name))
+    expected = manifest["regeneration"]["valid_counts"]
+    assert counts.keys() == expected.keys()
+    for key, n in expected.items():
+        assert abs(counts[key] - n) <= REGEN_TOLERANCE, (key, counts[key], n)
+
+
+def test_shipped_files_stay_within_their_size_limits():
+    files = [p for p in shipped.root().rglob("*") if p.is_file()]
+    assert all(p.stat().st_size <= shipped.MAX_FILE_BYTES for p in files)
+    assert sum(p.stat().st_size for p in files) <= 150 * 2 ** 20
+    for directory, manifest in shipped.shipped_models():
+        assert shipped.sha256_file(directory / shipped.WEIGHTS) == manifest["weights_sha256"], directory
