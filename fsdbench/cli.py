@@ -691,6 +691,9 @@ def reproduce(profile: str = typer.Option("cpu", "--profile", help="smoke | cpu 
               methods: str = typer.Option(None, "--methods", help="restrict Table I methods (comma-separated)"),
               out: Path = typer.Option(None, "--out", help="default: results/ (cpu, paper) or <workdir>/results-smoke"),
               workers: int = typer.Option(1, "--workers"),
+              from_shipped: bool = typer.Option(False, "--from-shipped/--retrain",
+                                                help="evaluate the shipped models (results/models/), no datasets "
+                                                     "or training; --retrain (default) builds and trains first"),
               workdir: Path = WorkdirOpt):
     """Run every stage (datasets, trainings, evaluations, tables, figures); finished stages are skipped."""
     _set_workdir(workdir)
@@ -700,7 +703,8 @@ def reproduce(profile: str = typer.Option("cpu", "--profile", help="smoke | cpu 
 
     envs_ = parse_env_list(env)
     out = out or (wd() / "results-smoke" if profile == "smoke" else Path("results"))
-    rep.run(profile, envs_, out, _console(), methods=methods.split(",") if methods else None, workers=workers)
+    rep.run(profile, envs_, out, _console(), methods=methods.split(",") if methods else None, workers=workers,
+            from_shipped=from_shipped)
 
 
 @app.command()

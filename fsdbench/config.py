@@ -97,7 +97,7 @@ class DatasetConfig:
     gpmp_max_iters: int = 100
     # Cutoff c of start/goal sampling, RRTConnect and the GPMP hinge; None = the robot's (the
     # reference's 0.02 point mass / 0.05 Panda). Larger c gives the learner slack against its
-    # own low-noise error (RESULTS.md, "Dataset clearance").
+    # own low-noise error (docs/decisions.md: expert-datasets).
     clearance: float | None = None
     # Cutoff of the GPMP hinge alone; None = `clearance`. Start/goal and RRT keep the cutoff above,
     # so the contexts stay those of the evaluation queries (which may start close to an obstacle)

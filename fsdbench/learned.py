@@ -116,11 +116,14 @@ class LearnedPlanner(Planner):
 def resolve_model_path(method: str, env_name: str, tag: str = "") -> Path:
     """The model a planner uses: the work directory's checkpoint when it exists, else the shipped
     model's directory (`fsdbench.shipped`) when there is one, else the work directory's path
-    (which `load_model_file` then reports as missing)."""
+    (which `load_model_file` then reports as missing). FSDBENCH_MODEL_SOURCE=shipped skips the work
+    directory (`reproduce --from-shipped`)."""
+    import os
+
     from fsdbench import shipped
 
     work = model_dir(method, env_name, tag) / "last.pt"
-    if work.exists():
+    if work.exists() and os.environ.get("FSDBENCH_MODEL_SOURCE", "auto") != "shipped":
         return work
     ship = shipped.model_path(method, env_name, tag)
     return ship if (ship / shipped.MANIFEST).exists() else work

@@ -31,13 +31,14 @@ PROFILES = {
 
 
 def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | None = None,
-        workers: int = 1) -> None:
-    from fsdbench.data import dataset as ds_mod
+        workers: int = 1, from_shipped: bool = False) -> None:
+    """Every stage; `from_shipped`: no datasets or training, every learned planner evaluated with
+    its shipped model (results/models/), after an estimate of the evaluation's wall time."""
     from fsdbench.evaluation.runner import EvalSpec, parse_methods
     from fsdbench.evaluation.runner import run as run_eval
     from fsdbench.evaluation.store import ResultStore, record_last_store
     from fsdbench.evaluation.tables import ABL_ENVS, ABL_METHODS, QUERY_SET_NOTES, render, select_queries
-    from fsdbench.registry import get_env, get_planner_class, planner_names
+    from fsdbench.registry import get_env, planner_names
     from fsdbench.runtime import git_commit, workdir
 
     if profile not in PROFILES:
@@ -46,8 +47,14 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
     available = set(planner_names())
     table_methods = [m for m in (methods or parse_methods("all")) if m in available]
     out.mkdir(parents=True, exist_ok=True)
-    store = ResultStore(out / "store")
+    home = workdir() / "reproduce" / (profile + ("-from-shipped" if from_shipped else ""))
+    store = ResultStore(home / "store")
     record_last_store(store.root, profile)
+    if from_shipped:
+        import os
+
+        os.environ["FSDBENCH_MODEL_SOURCE"] = "shipped"  # resolve_model_path: the shipped model only
+        console.print(estimate_text(profile, envs, table_methods))
     stages: list[dict] = []
 
     def stage(name: str, fn, command: str):
@@ -59,32 +66,21 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
     for env_name in envs:
         env = get_env(env_name)
         cfg = env.dataset_config(profile)
-        stage(f"dataset {env_name}",
-              lambda env_name=env_name, cfg=cfg: ds_mod.build(env_name, cfg, workers=workers, console=console),
-              f"fsdbench dataset --env {env_name} --profile {profile} --workers {workers}")
         abl = [m for m in ABL_METHODS if m in available and m != "fsdmp"] if env_name in ABL_ENVS else []
-        for m in [*table_methods, *abl]:
-            cls = get_planner_class(m)
-            if not getattr(cls, "learned", False):
-                continue
-            Ns = [1024] if m == "mpd-retrain" else [64]
-            for n in Ns:
-                stage(f"train {m} {env_name} N={n}",
-                      lambda cls=cls, n=n, env_name=env_name: cls.train(env_name, profile=profile, N=n,
-                                                                        console=console),
-                      f"fsdbench train {m} --env {env_name} --profile {profile}" + (f" --N {n}" if n != 64 else ""))
+        if not from_shipped:
+            build_and_train(stage, env_name, cfg, profile, [*table_methods, *abl], workers, console)
         spec = EvalSpec([env_name], table_methods, ["train", "extra"], list(prof.Ns), prof.queries, prof.samples,
                         profile=profile, paper_cells_only=True)
         stage(f"eval {env_name}", lambda spec=spec: _eval(run_eval, spec, store, console),
               f"fsdbench eval --env {env_name} --methods {','.join(table_methods)} --N {' '.join(map(str, prof.Ns))}"
-              f" --queries {prof.queries} --samples {prof.samples} --profile {profile} --store {out / 'store'}")
+              f" --queries {prof.queries} --samples {prof.samples} --profile {profile} --store {store.root}")
         if abl:
             spec = EvalSpec([env_name], ["fsdmp", *abl], ["train"], list(prof.ablation_Ns), prof.queries,
                             prof.samples, profile=profile)
             stage(f"ablation eval {env_name}", lambda spec=spec: _eval(run_eval, spec, store, console),
                   f"fsdbench eval --env {env_name} --methods ablation --setting train --N "
                   f"{' '.join(map(str, prof.ablation_Ns))} --queries {prof.queries} --samples {prof.samples} "
-                  f"--store {out / 'store'}")
+                  f"--store {store.root}")
     store.consolidate(out / "per_query.csv")
     # a store kept from before the reference query set may hold other queries' rows too
     rows, note = select_queries(store.rows(), "reference"), QUERY_SET_NOTES["reference"]
@@ -92,7 +88,59 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
         for fmt, ext in (("md", "md"), ("csv", "csv"), ("latex", "tex")):
             (out / f"table_{which}.{ext}").write_text(render(rows, which, fmt, note=note))
     console.print(render(rows, "benchmark", "md", note=note))
-    _write_readme(out, profile, envs, stages, git_commit(), prof, workdir())
+    stage("figures", lambda: figures(rows, envs, out / "figures", console),
+          f"fsdbench plot ablation --env ENV --store {out / 'per_query.csv'}; fsdbench plot cross-resolution --env ENV")
+    _write_readme(home, profile, envs, stages, git_commit(), prof, out)
+
+
+def build_and_train(stage, env_name: str, cfg, profile: str, methods: list[str], workers: int, console) -> None:
+    """The dataset stage of an environment, then a training stage per learned planner."""
+    from fsdbench.data import dataset as ds_mod
+    from fsdbench.registry import get_planner_class
+
+    stage(f"dataset {env_name}",
+          lambda: ds_mod.build(env_name, cfg, workers=workers, console=console),
+          f"fsdbench dataset --env {env_name} --profile {profile} --workers {workers}")
+    for m in methods:
+        cls = get_planner_class(m)
+        if not getattr(cls, "learned", False):
+            continue
+        n = 1024 if cls.model_per_N else 64
+        stage(f"train {m} {env_name} N={n}",
+              lambda cls=cls, n=n: cls.train(env_name, profile=profile, N=n, console=console),
+              f"fsdbench train {m} --env {env_name} --profile {profile}" + (f" --N {n}" if n != 64 else ""))
+
+
+def estimate_text(profile: str, envs: list[str], methods: list[str]) -> str:
+    """The evaluation's expected wall time per environment, from the planning and checking times of
+    the same cells in results/per_query.csv (cells it lacks are counted as unknown)."""
+    import pandas as pd
+
+    from fsdbench import shipped
+    from fsdbench.evaluation.tables import NOT_APPLICABLE
+
+    prof = PROFILES[profile]
+    path = shipped.root().parent / "per_query.csv"
+    rows = pd.read_csv(path, usecols=["env", "method", "setting", "N", "plan_seconds", "check_seconds"]) \
+        if path.is_file() else pd.DataFrame(columns=["env", "method", "setting", "N", "plan_seconds", "check_seconds"])
+    per_query = (rows.plan_seconds + rows.check_seconds).groupby([rows.env, rows.method, rows.setting, rows.N]).mean()
+    lines = [f"estimated evaluation time ({prof.queries} queries x {prof.samples} samples per cell, from the "
+             f"released rows' times in {path}):"]
+    for env_name in envs:
+        known, unknown = 0.0, []
+        for m in methods:
+            for setting in ("train", "extra"):
+                for N in prof.Ns:
+                    if (m, N) in NOT_APPLICABLE:
+                        continue
+                    t = per_query.get((env_name, m, setting, N))
+                    if t is None or pd.isna(t):
+                        unknown.append(f"{m} {setting} N={N}")
+                    else:
+                        known += float(t) * prof.queries * prof.samples / 100
+        lines.append(f"  {env_name}: {known / 60:.0f} min" + (f" + {len(unknown)} cells without a timing"
+                                                             if unknown else ""))
+    return "\n".join(lines)
 
 
 def _eval(run_eval, spec, store, console):
@@ -101,18 +149,47 @@ def _eval(run_eval, spec, store, console):
         console.print(f"[yellow]note:[/] {note}")
 
 
-def _write_readme(out: Path, profile: str, envs, stages, commit, prof, wd) -> None:
+def _write_readme(home: Path, profile: str, envs, stages, commit, prof, out: Path) -> None:
+    """The run's record (commit, host, stage wall times and commands) beside its store."""
     import os
 
     hw = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {platform.system()}"
-    lines = [f"# Reproduction results ({profile} profile)", "",
+    lines = [f"# Reproduction run ({profile} profile)", "",
              f"- commit: `{commit}`", f"- hardware: {hw} ({platform.node()})",
              f"- environments: {', '.join(envs)}",
              f"- evaluation: {prof.queries} queries x {prof.samples} samples, N = {list(prof.Ns)}; "
              f"ablation N = {list(prof.ablation_Ns)}",
+             f"- tables and per-query rows: {out}",
              f"- date: {time.strftime('%Y-%m-%d %H:%M:%S')}", "", "| stage | wall time (s) | command |", "|---|---|---|"]
     lines += [f"| {s['stage']} | {s['seconds']} | `{s['command']}` |" for s in stages]
     lines += ["", "Regenerate everything: `fsdbench reproduce --profile " + profile + " --env " + ",".join(envs)
               + f" --out {out}` (stages already done are skipped).", ""]
-    (out / "README.md").write_text("\n".join(lines))
-    (out / "stages.json").write_text(json.dumps(stages, indent=2))
+    home.mkdir(parents=True, exist_ok=True)
+    (home / "README.md").write_text("\n".join(lines))
+    (home / "stages.json").write_text(json.dumps(stages, indent=2))
+
+
+def figures(rows, envs: list[str], out: Path, console) -> None:
+    """The released figures that need no training log: Table II against N per ablation environment,
+    and the cross-resolution figure of every point-mass environment's fsdmp model."""
+    from fsdbench.evaluation import plots, queries
+    from fsdbench.evaluation.tables import ABL_ENVS, ABL_METHODS, METHOD_TITLES, valid_rate_curve
+    from fsdbench.registry import get_env, make_planner
+
+    out.mkdir(parents=True, exist_ok=True)
+    for env_name in envs:
+        if env_name in ABL_ENVS and len(rows):
+            curves = {METHOD_TITLES[m]: valid_rate_curve(rows, env_name, m) for m in ABL_METHODS}
+            plots.valid_vs_N_figure(curves, f"{env_name}: valid rate vs N (prior only)").savefig(
+                out / f"ablation_{env_name}.png", dpi=110)
+        env = get_env(env_name)
+        if env.robot.dof == 2:
+            planner = make_planner("fsdmp", env)
+            try:
+                planner.load()
+            except UserError as exc:
+                console.print(f"[yellow]note:[/] no cross-resolution figure for {env_name}: {exc}")
+                continue
+            s, g = queries.load(env, "eval", 1)
+            plots.cross_resolution_figure(planner, env, "extra", s[0], g[0]).savefig(
+                out / f"cross_resolution_{env_name}.png", dpi=110)

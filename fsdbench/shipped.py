@@ -204,8 +204,12 @@ def release_model(method: str, env_name: str, N: int | None = None, precision: s
         if figures[p] >= figures.get("fp32", figures[p]) - PRECISION_TOLERANCE:
             chosen = p
             break
+    from fsdbench.evaluation.bench import checkpoint_step_flops
+
+    per_step = checkpoint_step_flops(cls, env, ck)
     budget = {"steps": ck.get("step"), "train_minutes": round(ck.get("train_seconds", 0.0) / 60, 2),
-              "host_cpu": host_cpu(), "flops": None}
+              "host_cpu": host_cpu(), "flops_per_step": per_step,
+              "flops": per_step * int(ck.get("step", 0)) if per_step else None}
     manifest = release(ck, dest, chosen, {"budget": budget, "validation_valid_rate": {
         "queries": 50, "samples": 20, "N": val_N, "by_precision": figures, "tolerance_points": PRECISION_TOLERANCE}})
     for p in candidates:

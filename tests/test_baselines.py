@@ -211,16 +211,16 @@ def test_gpmp_planner(N):
     _check(out, 2, N, env)
 
 
-@pytest.mark.parametrize("method", ["fsdmp", "mpd", "mpd-spline"])
+@pytest.mark.parametrize("method", ["fsdmp", "fsdmp-cl", "mpd", "mpd-spline"])
 def test_bench_training_step_runs_for_each_learned_planner(method):
     """`fsdbench bench` times one optimiser step of every learned planner's freshly built model."""
     from fsdbench.evaluation.bench import training_step
 
     r = training_step(method, "simple2d", batch=4, repeats=1)
     assert r["params"] > 0 and r["step_ms"] > 0 and r["gflops"] > 0
-    if method == "fsdmp":  # the cpu recipe's model (64 Fourier features), and the paper profile's beside it
+    if method.startswith("fsdmp"):  # fsdmp-cl's cpu recipe has 64 Fourier features; fsdmp the paper's 128
         paper = training_step(method, "simple2d", batch=4, repeats=1, compile=False, profile="paper")
-        assert (r["params"], paper["params"]) == (660_482, 668_674)
+        assert (r["params"], paper["params"]) == ((660_482 if method == "fsdmp-cl" else 668_674), 668_674)
 
 
 def test_bench_names_the_cpu_and_its_widest_vector_unit():

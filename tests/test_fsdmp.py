@@ -171,8 +171,8 @@ def test_set_overrides_reach_a_tagged_probe_model(smoke_simple2d, tmp_path, monk
 def test_a_probe_model_is_evaluated_and_tabled_under_its_tag(smoke_simple2d, tmp_path, monkeypatch):
     """`fsdmp@<tag>` selects the probe model that `train --set` wrote: its rows are stored under that
     method name, never over the default model's, with the same settings id as the untagged planner
-    (the checkpoint id tells the models apart), and Table I shows it as its own row. A tag on a
-    planner without probe models is a clear error."""
+    (the checkpoint id tells the models apart), and Table I shows it, on request, in the probe
+    block. A tag on a planner without probe models is a clear error."""
     import shutil
 
     from fsdbench.evaluation.runner import EvalSpec, parse_methods, run
@@ -202,11 +202,9 @@ def test_a_probe_model_is_evaluated_and_tabled_under_its_tag(smoke_simple2d, tmp
     rows = store.rows()
     assert rows.method.tolist() == [spec] and rows.checkpoint_id.iloc[0] == planner.checkpoint_id
     agg = aggregate(rows)
-    table = benchmark_table(agg)
-    simple = table[table.Env == "Simple2D"].Method.tolist()
-    assert simple.index("FSD-MP [set-width16]") == simple.index("FSD-MP") + 1
-    assert "FSD-MP [set-width16]" not in table[table.Env == "Dense2D"].Method.tolist()
-    assert compare_table(agg).method.tolist() == ["FSD-MP [set-width16]"]
+    assert "probe" not in benchmark_table(agg) and compare_table(agg).empty  # probes stay out by default
+    table = benchmark_table(agg, include_probes=True)["probe"]
+    assert table.Method.tolist() == [spec] and table.Env.tolist() == ["Simple2D"]
 
 
 def test_a_killed_training_resumes_from_its_timed_checkpoint(tmp_path, monkeypatch):

@@ -137,3 +137,20 @@ def test_shipped_files_stay_within_their_size_limits():
     assert sum(p.stat().st_size for p in files) <= 150 * 2 ** 20
     for directory, manifest in shipped.shipped_models():
         assert shipped.sha256_file(directory / shipped.WEIGHTS) == manifest["weights_sha256"], directory
+
+
+def test_release_counts_a_training_steps_flops_from_the_checkpoints_architecture(smoke_model):
+    """The budget's FLOPs per step: one forward and backward pass of the checkpoint's architecture at
+    its training batch and N, the same count `fsdbench bench` takes; a step of twice the batch
+    counts about twice the FLOPs."""
+    from fsdbench.diffusion.checkpoint import load_checkpoint
+    from fsdbench.evaluation.bench import checkpoint_step_flops, step_flops
+
+    cls, env = get_planner_class("fsdmp"), get_env("simple2d")
+    ck = load_checkpoint(smoke_model)
+    per_step = checkpoint_step_flops(cls, env, ck)
+    batch = ck["train_config"]["batch_size"]
+    assert per_step == step_flops(*cls.bench_model(env, batch, 64, profile="smoke")) > 0
+    assert 1.8 < step_flops(*cls.bench_model(env, 2 * batch, 64, profile="smoke")) / per_step < 2.2
+    other = {**ck, "ema_state_dict": {k: v[:1] for k, v in ck["ema_state_dict"].items()}}
+    assert checkpoint_step_flops(cls, env, other) is None  # another architecture: not counted

@@ -79,6 +79,34 @@ def checker_throughput(env_name: str, repeats: int = 5) -> float:
     return n / _median_time(lambda: ch.config_flags(q), repeats)
 
 
+def step_flops(model, batch: dict) -> int:
+    """FLOPs of one training step's forward and backward pass on `batch` (torch's FlopCounterMode:
+    matrix products and convolutions), counted eager: compiled kernels hide their ops."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as fc:
+        model.loss(**batch, generator=torch.Generator().manual_seed(0)).backward()
+    model.zero_grad(set_to_none=True)
+    return int(fc.get_total_flops())
+
+
+def checkpoint_step_flops(cls, env, checkpoint: dict) -> int | None:
+    """FLOPs of one training step of a checkpoint's model at its training batch and N, from a fresh
+    model of the same architecture (`cls.bench_model`); None where that architecture differs (a
+    probe's `--set` the bench model does not know)."""
+    import inspect
+
+    kwargs = {"profile": checkpoint["profile"]} if "profile" in inspect.signature(cls.bench_model).parameters \
+        and checkpoint.get("profile") else {}
+    model, batch = cls.bench_model(env, int(checkpoint["train_config"]["batch_size"]), int(checkpoint["train_N"]),
+                                   **kwargs)
+    shapes = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    if shapes != {k: tuple(v.shape) for k, v in checkpoint["ema_state_dict"].items()}:
+        return None
+    return step_flops(model, batch)
+
+
 def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, repeats: int = 20,
                   compile: bool = True, precision: str = "auto", profile: str | None = None) -> dict:
     """Median wall time of one training step (the training loop's own: forward, backward, clipping,
@@ -86,7 +114,6 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
     defaults: on, "auto"); `profile` picks the model of a planner whose architecture depends on it
     (FSD-MP's per-environment cpu recipes; None = the planner's bench default, the cpu profile)."""
     import torch
-    from torch.utils.flop_counter import FlopCounterMode
 
     from fsdbench.diffusion.ema import EMA
     from fsdbench.diffusion.training import TrainConfig, make_optimizer, prepare_model, train_step
@@ -105,9 +132,7 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
     def step():
         train_step(model, opt, ema, batch_data, g, cfg.grad_clip, step=1)
 
-    with FlopCounterMode(display=False) as fc:  # counted eager: compiled kernels hide their ops
-        step()
-    flops = fc.get_total_flops()
+    flops = step_flops(model, batch_data)
     # as the training loop runs it (torch.compile, whose compile is a warm-up; the precision)
     used = prepare_model(model, cfg)
     t = _median_time(step, repeats, warmup=3)
@@ -123,9 +148,9 @@ def training_step_runs(cls, envs_2d: str) -> list[tuple[str, str | None]]:
     recipe = getattr(cls, "recipe", None)
     if recipe is None:
         return [(envs_2d, None), ("spheres3d", None)]
-    model = recipe(envs_2d, "cpu").get("model")
-    others = [(e, None) for e in POINT_MASS_ENVS if e != envs_2d and recipe(e, "cpu").get("model") != model]
-    return [(envs_2d, None), *others, *([(envs_2d, "paper")] if recipe(envs_2d, "cpu") else []), ("spheres3d", None)]
+    model = recipe(envs_2d, "cpu").model
+    others = [(e, None) for e in POINT_MASS_ENVS if e != envs_2d and recipe(e, "cpu").model != model]
+    return [(envs_2d, None), *others, *([(envs_2d, "paper")] if model else []), ("spheres3d", None)]
 
 
 def training_N(cls) -> int:
