@@ -564,8 +564,12 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
              profile: str = typer.Option("cpu", "--profile"), seed: int = typer.Option(0, "--seed"),
              shard: str = typer.Option(None, "--shard", help="i/n: the i-th of n disjoint parts of the queries"),
              checker: str = typer.Option("exact", "--checker", help="exact | mpd"),
-             store: Path = typer.Option(None, "--store", help="results store (default <workdir>/store)"),
+             store: Path = typer.Option(None, "--store", help="results store (default <workdir>/store, or "
+                                        "<workdir>/store-val for --stream val)"),
              query_set: str = QuerySetOpt,
+             stream: str = typer.Option("eval", "--stream",
+                                        help="eval: the tables' queries | val: the validation queries, for "
+                                             "tuning (never tune on eval)"),
              workdir: Path = WorkdirOpt):
     """Evaluate planners on the first --queries queries of the query set; finished rows are skipped."""
     _set_workdir(workdir)
@@ -586,10 +590,16 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
     from fsdbench.evaluation.queries import check_query_set
 
     check_query_set(query_set)
+    if stream not in ("eval", "val"):
+        raise UserError(f"unknown query stream '{stream}'; valid: eval, val")
     spec = EvalSpec(parse_env_list(env), parse_methods(methods),
                     ["train", "extra"] if setting == "both" else [setting], list(N), queries, samples, seed,
-                    parse_shard(shard), profile, checker, query_set=query_set)
+                    parse_shard(shard), profile, checker, query_set=query_set, stream=stream)
     console = _console()
+    if store is None and stream == "val":
+        from fsdbench.runtime import workdir as wd
+
+        store = wd() / "store-val"
     st = _store(store)
     out = run(spec, st, console=console)
     record_last_store(st.root)
@@ -683,6 +693,30 @@ def table(which: str = typer.Option("all", "--which",
         _console().print(f"wrote {out}")
     else:
         typer.echo(text)
+
+
+@app.command()
+def paired(a: str = typer.Argument(..., help="method A (a planner, or planner@tag)"),
+           b: str = typer.Argument(..., help="method B"),
+           env: str = typer.Option(..., "--env"), setting: str = typer.Option("train", "--setting"),
+           N: int = typer.Option(64, "--N"),
+           store: Path = typer.Option(None, "--store", help="results store or per-query CSV (default: as `table`)"),
+           query_set: str = QuerySetOpt, workdir: Path = WorkdirOpt):
+    """B's valid rate minus A's on the queries both ran in one cell, with a 95 % bootstrap interval
+    of the per-query differences (e.g. two settings on the validation stream, `eval --stream val`)."""
+    _set_workdir(workdir)
+    from fsdbench.env import check_setting
+    from fsdbench.evaluation.tables import paired_difference, select_queries
+
+    check_setting(setting)
+    rows, source = _store_rows(store)
+    typer.echo(f"store: {source}", err=True)
+    rows = select_queries(rows, query_set)
+    if not len(rows):
+        raise UserError(f"the results store {source} is empty")
+    r = paired_difference(rows, env, a, b, setting, N)
+    typer.echo(f"{env} {setting} N={N}, {r['queries']} shared queries: {a} {r['a']:.1f} %, {b} {r['b']:.1f} %; "
+               f"{b} - {a} = {r['difference']:+.1f} points [{r['lo']:+.1f}, {r['hi']:+.1f}]")
 
 
 @app.command()

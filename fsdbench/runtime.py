@@ -80,10 +80,11 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def progress_bar(console, enabled: bool, *fields: str):
+def progress_bar(console, enabled: bool, *fields: str, every_unit: bool = False):
     """A rich Progress in the layout of every long stage: description, bar, done/total, the text
     columns `fields` (rich templates such as "loss {task.fields[loss]}"), elapsed time and ETA.
-    Where the console is not a terminal (a pipe, a log file), plain lines instead (`PlainProgress`)."""
+    Where the console is not a terminal (a pipe, a log file), plain lines instead (`PlainProgress`):
+    one per finished unit with `every_unit` (a context, a query), else one per 10 s."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -94,7 +95,7 @@ def progress_bar(console, enabled: bool, *fields: str):
     )
 
     if enabled and console is not None and not console.is_terminal:
-        return PlainProgress(console, fields)
+        return PlainProgress(console, fields, interval=0.0 if every_unit else 10.0)
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                     *(TextColumn(f) for f in fields), TimeElapsedColumn(), TimeRemainingColumn(),
                     console=console, disable=not enabled)

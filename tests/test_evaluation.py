@@ -10,7 +10,7 @@ from fsdbench.errors import UserError
 from fsdbench.evaluation import queries
 from fsdbench.evaluation.runner import EvalSpec, run
 from fsdbench.evaluation.store import ResultStore
-from fsdbench.evaluation.tables import aggregate, endpoint_clearance_split, render
+from fsdbench.evaluation.tables import aggregate, endpoint_clearance_split, render, select_queries
 from fsdbench.geometry.validity import ValidityChecker
 from fsdbench.registry import get_env, get_planner_class
 
@@ -424,3 +424,34 @@ def test_progress_off_a_terminal_prints_plain_lines_with_rate_and_eta():
     lines = buf.getvalue().splitlines()
     assert lines[-1].startswith("train: 3/3 loss 0.30 | ") and "/s" in lines[-1] and "ETA 0 s" in lines[-1]
     assert len(lines) == 1 and "\x1b" not in buf.getvalue()  # finished within the interval: one line
+
+
+def test_validation_stream_rows_are_their_own_and_never_taken_for_the_tables_queries(workdir, tmp_path):
+    """`eval --stream val` plans the validation queries (for tuning): its rows say so, its queries
+    are not the eval stream's, and its store refuses eval-stream rows (and the reverse)."""
+    store = ResultStore(tmp_path / "s")
+    run(_spec(settings=["train"], Ns=[64], queries=3, stream="val"), store, progress=False)
+    val = store.rows().sort_values("query")
+    assert set(val.stream) == {"val"} and len(val) == 3
+    val_starts = queries.select(get_env("simple2d"), "train", 3, kind="val")[1]
+    eval_starts = queries.select(get_env("simple2d"), "train", 3)[1]
+    assert not np.allclose(val_starts, eval_starts)
+    assert len(select_queries(val, "reference")) == 3  # selected on the validation stream
+    with pytest.raises(UserError, match="holds val-stream rows"):
+        run(_spec(settings=["train"], Ns=[64], queries=3), store, progress=False)
+    other = ResultStore(tmp_path / "e")
+    run(_spec(settings=["train"], Ns=[64], queries=1), other, progress=False)
+    with pytest.raises(UserError, match="holds eval-stream rows"):
+        run(_spec(settings=["train"], Ns=[64], queries=1, stream="val"), other, progress=False)
+
+
+def test_paired_difference_uses_the_shared_queries_only():
+    from fsdbench.evaluation.tables import paired_difference
+
+    rows = pd.DataFrame([dict(env="simple2d", setting="train", method=m, N=64, query=q, valid=v)
+                         for m, q, v in (("a", 0, 0.5), ("a", 1, 0.6), ("a", 2, 0.1), ("b", 0, 0.7), ("b", 1, 0.8))])
+    r = paired_difference(rows, "simple2d", "a", "b", "train", 64)
+    assert r["queries"] == 2 and abs(r["difference"] - 20.0) < 1e-9 and abs(r["a"] - 55.0) < 1e-9
+    assert r["lo"] <= r["difference"] <= r["hi"]
+    with pytest.raises(UserError, match="share no query"):
+        paired_difference(rows, "simple2d", "a", "b", "train", 1024)

@@ -237,7 +237,7 @@ def build(env_name: str, cfg: DatasetConfig, workers: int = 1, shard: str | None
 
     t0 = time.perf_counter()
     with _sigterm_as_interrupt(), progress_bar(console, progress, "{task.fields[kept]} kept",
-                                               "{task.fields[rate]}") as bar, \
+                                               "{task.fields[rate]}", every_unit=True) as bar, \
             ctx_mp.Pool(workers, maxtasksperchild=1, initializer=_exit_with_parent,
                         initargs=(os.getpid(),)) as pool:
         task = bar.add_task(f"{env_name} contexts", total=len(jobs), kept="0/0", rate="")

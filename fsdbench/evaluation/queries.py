@@ -110,7 +110,8 @@ def select(env, setting: str, count: int, query_set: str = "reference",
         n = min(2 * n, MAX_STREAM)
 
 
-def set_indices(env, setting: str, stream_length: int, query_set: str = "reference") -> np.ndarray:
+def set_indices(env, setting: str, stream_length: int, query_set: str = "reference",
+                kind: str = "eval") -> np.ndarray:
     """Stream indices below `stream_length` that belong to the query set in `setting`."""
-    starts, goals = load(env, "eval", stream_length)
+    starts, goals = load(env, kind, stream_length)
     return np.flatnonzero(in_set(env, setting, starts, goals, query_set))

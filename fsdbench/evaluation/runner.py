@@ -27,6 +27,8 @@ class EvalSpec:
     paper_cells_only: bool = False
     #: which queries of the stream: `reference` (the reference's inference cutoff) or `dataset` (all)
     query_set: str = "reference"
+    #: which stream: `eval` (the tables' queries) or `val` (the validation queries, for tuning)
+    stream: str = "eval"
 
 
 def parse_methods(spec: str) -> list[str]:
@@ -56,14 +58,15 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
     from fsdbench.runtime import git_commit, progress_bar, torch_setup
 
     torch_setup()
+    store.claim_stream(spec.stream)
     notes, written, skipped, origins = [], 0, 0, set()
     i_shard, n_shard = spec.shard
     commit, host = git_commit(), platform.node()
-    with progress_bar(console, progress, "valid {task.fields[valid]}") as bar:
+    with progress_bar(console, progress, "valid {task.fields[valid]}", every_unit=True) as bar:
         for env_name in spec.envs:
             env = get_env(env_name)
             # the rows name a query by its stream index; each setting has its own filtered set
-            query_sets = {setting: qmod.select(env, setting, spec.queries, spec.query_set)
+            query_sets = {setting: qmod.select(env, setting, spec.queries, spec.query_set, kind=spec.stream)
                           for setting in spec.settings}
             for method in spec.methods:
                 planner = make_planner(method, env, seed=spec.seed)
@@ -96,7 +99,7 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
                         ckpt = info.get("checkpoint_id")
                         settings_id = planner.settings_id(setting == "extra")
                         todo = [q for q in mine if not store.has(env_name, setting, method, N, q, checkpoint=ckpt,
-                                                                 settings=settings_id)]
+                                                                 settings=settings_id, stream=spec.stream)]
                         skipped += len(mine) - len(todo)
                         if not todo:
                             continue
@@ -117,7 +120,7 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
                                    "checker": spec.checker, "seed": spec.seed, "profile": spec.profile,
                                    "commit": commit, "host": host, "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
                                    "checkpoint_step": info.get("step"), "checkpoint_id": ckpt,
-                                   "settings_id": settings_id,
+                                   "settings_id": settings_id, "stream": spec.stream,
                                    "dataset_id": info.get("dataset_id")}
                             store.write(row)
                             written += 1

@@ -27,14 +27,26 @@ class ResultStore:
         self.root = Path(root)
         self.unchecked_settings: set[str] = set()  # cells (folders) kept without a settings check
 
+    def claim_stream(self, stream: str) -> None:
+        """Bind the store to one query stream (`eval` or `val`): rows of both in one store would share
+        query indices, so a run of the other stream is refused. A store without the mark is eval's."""
+        mark = self.root / "STREAM"
+        have = mark.read_text().strip() if mark.is_file() else ("eval" if any(self.root.glob("*/*/*/N*")) else None)
+        if have is not None and have != stream:
+            raise UserError(f"results store {self.root} holds {have}-stream rows; give the {stream} stream its own "
+                            f"--store")
+        if have is None or not mark.is_file():
+            atomic_write_bytes(mark, (stream + "\n").encode())
+
     def row_path(self, env: str, setting: str, method: str, N: int, query: int) -> Path:
         return self.root / env / setting / method / f"N{N}" / f"q{query:04d}.json"
 
     def has(self, env: str, setting: str, method: str, N: int, query: int, checkpoint: str | None = None,
-            settings: str | None = None) -> bool:
+            settings: str | None = None, stream: str = "eval") -> bool:
         """Whether the row exists and was produced by `checkpoint` (None: a planner without one) with
-        the planner settings `settings`. A row written before settings were recorded matches any
-        settings; it is counted in `unchecked_settings` so that the caller can say so."""
+        the planner settings `settings` on the query stream `stream` (rows without one are of the
+        eval stream). A row written before settings were recorded matches any settings; it is
+        counted in `unchecked_settings` so that the caller can say so."""
         p = self.row_path(env, setting, method, N, query)
         if not p.exists():
             return False
@@ -42,7 +54,7 @@ class ResultStore:
             row = json.loads(p.read_text())
         except (json.JSONDecodeError, OSError):
             return False  # unreadable: evaluate again (the rewrite is atomic)
-        if row.get("checkpoint_id") != checkpoint:
+        if row.get("checkpoint_id") != checkpoint or row.get("stream", "eval") != stream:
             return False
         if "settings_id" not in row:
             self.unchecked_settings.add(str(p.parent.relative_to(self.root)))
@@ -122,4 +134,8 @@ def last_store(profile: str | None = None) -> Path | None:
         return Path(known[profile]) if profile in known else None
     if "last" in known:
         return Path(known["last"])
-    return workdir() / "store" if (workdir() / "store").is_dir() else Path("results") / "per_query.csv"
+    if (workdir() / "store").is_dir():
+        return workdir() / "store"
+    from fsdbench import shipped
+
+    return shipped.root().parent / "per_query.csv"  # the released rows of this checkout

@@ -9,6 +9,7 @@ from importlib import resources
 import numpy as np
 import pandas as pd
 
+from fsdbench.errors import UserError
 from fsdbench.evaluation.metrics import bootstrap_interval, wilson_interval
 from fsdbench.registry import get_env, split_method
 
@@ -271,8 +272,9 @@ def select_queries(rows: pd.DataFrame, query_set: str = "reference", queries: in
     if query_set == "dataset" or not len(rows):
         return first_queries(rows, queries)
     keep = []
-    for (env_name, setting), g in rows.groupby(["env", "setting"]):
-        index = query_sets.set_indices(get_env(env_name), setting, int(g["query"].max()) + 1, query_set)
+    streams = rows["stream"].fillna("eval") if "stream" in rows else pd.Series("eval", index=rows.index)
+    for (env_name, setting, stream), g in rows.groupby(["env", "setting", streams]):
+        index = query_sets.set_indices(get_env(env_name), setting, int(g["query"].max()) + 1, query_set, kind=stream)
         keep.append(g[g["query"].isin(index[:queries] if queries is not None else index)])
     return pd.concat(keep).sort_index()
 
@@ -341,6 +343,22 @@ def endpoint_clearance_split(rows: pd.DataFrame, clearance: float) -> pd.DataFra
                 rec[f"{part} valid"] = round(100 * float(cell["valid"][mask].mean()), 1) if mask.any() else math.nan
             out.append(rec)
     return pd.DataFrame(out)
+
+
+def paired_difference(rows: pd.DataFrame, env: str, a: str, b: str, setting: str, N: int) -> dict:
+    """Valid rate of method `b` minus method `a` (points) on the queries both have in one cell, with a
+    95 % bootstrap interval of the mean per-query difference: the comparison of two models (or two
+    settings) on the same queries, tighter than two separate intervals."""
+    cell = rows[(rows.env == env) & (rows.setting == setting) & (rows.N == N)]
+    va = cell[cell.method == a].set_index("query").valid
+    vb = cell[cell.method == b].set_index("query").valid
+    shared = va.index.intersection(vb.index)
+    if not len(shared):
+        raise UserError(f"{a} and {b} share no query in {env} {setting} N={N}")
+    diff = (vb[shared] - va[shared]).to_numpy(dtype=float)
+    lo, hi = bootstrap_interval(diff)
+    return {"queries": len(shared), "a": 100 * float(va[shared].mean()), "b": 100 * float(vb[shared].mean()),
+            "difference": 100 * float(diff.mean()), "lo": 100 * lo, "hi": 100 * hi}
 
 
 def valid_rate_curve(rows: pd.DataFrame, env: str, method: str, setting: str = "train") -> dict[int, float]:
