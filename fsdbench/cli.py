@@ -43,6 +43,12 @@ def probe_name(name: str) -> str:
     return name
 
 
+def print_model_origin(console, planner) -> None:
+    """Say which model a learned planner plans with (work directory or shipped, path, sha256)."""
+    if getattr(planner, "learned", False):
+        console.print(f"model: {planner.model_origin}", markup=False, highlight=False)
+
+
 def parse_vector(text: str, what: str) -> list[float]:
     try:
         vals = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
@@ -392,9 +398,7 @@ def release(method: str = typer.Argument(..., help="a learned planner, e.g. fsdm
     results/models/<method>/<env>[-N<N>]/, after checking that it loads and plans."""
     _set_workdir(workdir)
     from fsdbench import shipped
-    from fsdbench.registry import get_env
 
-    get_env(env)
     shipped.release_model(method, env, N, precision, console=_console())
 
 
@@ -409,16 +413,21 @@ def models():
     if not found:
         raise UserError(f"no shipped models under {shipped.root()}")
     cells = shipped.backed_cells()
+
+    def number(value, fmt: str = ",") -> str:
+        return format(value, fmt) if isinstance(value, int | float) else "?"
+
     t = Table(title=f"shipped models ({shipped.root()})")
     for col in ("method", "env", "parameters", "MB", "precision", "steps", "train min", "host CPU", "sha256",
                 "cells backed"):
         t.add_column(col)
     for directory, m in found:
         budget = m.get("budget", {})
-        t.add_row(m.get("method", directory.parent.name), directory.name, f"{m.get('parameters', 0):,}",
-                  f"{m.get('weights_bytes', 0) / 1e6:.2f}", m.get("precision", "?"), f"{budget.get('steps', '?'):,}",
-                  f"{budget.get('train_minutes', '?')}", str(budget.get("host_cpu", "?")),
-                  m.get("weights_sha256", "")[:12], cells.get(m.get("weights_sha256", "")[:16], "none"))
+        backs = cells.get(m.get("weights_sha256", "")[:16]) or cells.get(m.get("source_checkpoint", ""), "none")
+        t.add_row(m.get("method", directory.parent.name), directory.name, number(m.get("parameters")),
+                  number(m.get("weights_bytes", 0) / 1e6, ".2f"), str(m.get("precision", "?")),
+                  number(budget.get("steps")), number(budget.get("train_minutes"), ".1f"),
+                  str(budget.get("host_cpu", "?")), m.get("weights_sha256", "")[:12], backs)
     _console().print(t)
 
 
@@ -471,7 +480,7 @@ def plan(method: str = typer.Option(..., "--method", help="a planner, or planner
     guided = (setting == "extra") if guide is None else guide
     if getattr(planner, "learned", False):
         planner.load()
-        _console().print(f"model: {planner.model_origin}")
+        print_model_origin(_console(), planner)
     t0 = time.perf_counter()
     trajs = planner.plan(problem, samples, N, guide=guided)
     dt = time.perf_counter() - t0
@@ -505,7 +514,7 @@ def diagnose(method: str = typer.Argument("fsdmp", help="fsdmp or one of its var
         raise UserError("--paths must be at least 1")
     planner = make_planner(method, e)
     console = _console()
-    console.print(f"model: {planner.model_origin}")
+    print_model_origin(console, planner)
     x, q_s, q_g = diagnostics.training_paths(planner, paths, seed)
     steps, eta = planner.ddim_steps, planner.eta
     chain = Table(title=f"{method} on {env}: chain begun from {len(x)} noised training paths "
@@ -602,7 +611,8 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
         store = wd() / "store-val"
     st = _store(store)
     out = run(spec, st, console=console)
-    record_last_store(st.root)
+    if stream == "eval":  # `table` reads eval-stream stores; a val store is compared with `paired --store`
+        record_last_store(st.root)
     for note in out["notes"]:
         console.print(f"[yellow]note:[/] {note}")
     n = st.consolidate(st.root / "rows.csv")
@@ -766,7 +776,7 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
     if what in ("cross-resolution", "all") and e.robot.dof == 2:
         s, g = queries.load(e, "eval", 1)
         planner = make_planner(method, e)
-        console.print(f"model: {planner.model_origin}")
+        print_model_origin(console, planner)
         fig = plots.cross_resolution_figure(planner, e, "extra", s[0], g[0], samples=samples)
         fig.savefig(out / f"cross_resolution_{env}.png", dpi=110)
         console.print(f"wrote {out / f'cross_resolution_{env}.png'}")
@@ -775,8 +785,7 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
 
         s, g = queries.load(e, "eval", 1)
         planner = make_planner(method, e)
-        if getattr(planner, "learned", False):
-            console.print(f"model: {planner.model_origin}")
+        print_model_origin(console, planner)
         trajs = planner.plan(Problem(e, "train", s[0], g[0]), samples, 64)
         plots.environment_figure(e, "train", trajs=trajs, title=f"{method} on {env}, query 0").savefig(
             out / f"samples_{method}_{env}.png", dpi=110)

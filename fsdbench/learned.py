@@ -26,7 +26,8 @@ def split_contexts(context: np.ndarray, val_fraction: float = 0.05, seed: int = 
 
 
 class LearnedPlanner(Planner):
-    """A planner backed by a checkpoint under <workdir>/models/<name>/<env>[-tag]/last.pt."""
+    """A planner backed by a trained model: the work directory's <workdir>/models/<name>/<env>[-tag]/last.pt,
+    else the shipped results/models/<name>/<env>[-tag]/ (`resolve_model_path`)."""
 
     learned = True
     model_tag: str = ""
@@ -122,10 +123,12 @@ def resolve_model_path(method: str, env_name: str, tag: str = "") -> Path:
 
     from fsdbench import shipped
 
-    work = model_dir(method, env_name, tag) / "last.pt"
-    if work.exists() and os.environ.get("FSDBENCH_MODEL_SOURCE", "auto") != "shipped":
-        return work
     ship = shipped.model_path(method, env_name, tag)
+    if os.environ.get("FSDBENCH_MODEL_SOURCE", "auto") == "shipped":
+        return ship
+    work = model_dir(method, env_name, tag) / "last.pt"
+    if work.exists():
+        return work
     return ship if (ship / shipped.MANIFEST).exists() else work
 
 
@@ -140,7 +143,7 @@ def load_model_file(planner, path: Path, command: str, what: str = ""):
 
     torch_setup()
     path = Path(path)
-    if path.is_dir():
+    if path.is_dir() or path.parent == shipped.root() / planner.name:
         ck = shipped.load(path)
     elif not path.exists():
         raise UserError(f"no trained {planner.name} model for {planner.env.name}{what} ({path}); run `{command}`")

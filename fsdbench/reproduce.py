@@ -34,12 +34,12 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
         workers: int = 1, from_shipped: bool = False) -> None:
     """Every stage; `from_shipped`: no datasets or training, every learned planner evaluated with
     its shipped model (results/models/), after an estimate of the evaluation's wall time."""
-    from fsdbench.evaluation.runner import EvalSpec, parse_methods
-    from fsdbench.evaluation.runner import run as run_eval
+    import os
+
+    from fsdbench.evaluation.runner import parse_methods
     from fsdbench.evaluation.store import ResultStore, record_last_store
-    from fsdbench.evaluation.tables import ABL_ENVS, ABL_METHODS, QUERY_SET_NOTES, render, select_queries
-    from fsdbench.registry import get_env, planner_names
-    from fsdbench.runtime import git_commit, workdir
+    from fsdbench.registry import planner_names
+    from fsdbench.runtime import workdir
 
     if profile not in PROFILES:
         raise UserError(f"unknown profile '{profile}'; valid: {', '.join(PROFILES)}")
@@ -51,9 +51,6 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
     store = ResultStore(home / "store")
     record_last_store(store.root, profile)
     if from_shipped:
-        import os
-
-        os.environ["FSDBENCH_MODEL_SOURCE"] = "shipped"  # resolve_model_path: the shipped model only
         console.print(estimate_text(profile, envs, table_methods))
     stages: list[dict] = []
 
@@ -63,34 +60,65 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
         fn()
         stages.append({"stage": name, "seconds": round(time.perf_counter() - t0, 1), "command": command})
 
-    for env_name in envs:
-        env = get_env(env_name)
-        cfg = env.dataset_config(profile)
-        abl = [m for m in ABL_METHODS if m in available and m != "fsdmp"] if env_name in ABL_ENVS else []
-        if not from_shipped:
-            build_and_train(stage, env_name, cfg, profile, [*table_methods, *abl], workers, console)
-        spec = EvalSpec([env_name], table_methods, ["train", "extra"], list(prof.Ns), prof.queries, prof.samples,
-                        profile=profile, paper_cells_only=True)
-        stage(f"eval {env_name}", lambda spec=spec: _eval(run_eval, spec, store, console),
-              f"fsdbench eval --env {env_name} --methods {','.join(table_methods)} --N {' '.join(map(str, prof.Ns))}"
-              f" --queries {prof.queries} --samples {prof.samples} --profile {profile} --store {store.root}")
-        if abl:
-            spec = EvalSpec([env_name], ["fsdmp", *abl], ["train"], list(prof.ablation_Ns), prof.queries,
+    source = os.environ.get("FSDBENCH_MODEL_SOURCE")
+    if from_shipped:
+        os.environ["FSDBENCH_MODEL_SOURCE"] = "shipped"  # resolve_model_path: the shipped model only
+    try:
+        for env_name in envs:
+            _run_env(env_name, stage, profile, prof, table_methods, available, store, workers, from_shipped, console)
+    finally:
+        if source is None:
+            os.environ.pop("FSDBENCH_MODEL_SOURCE", None)
+        else:
+            os.environ["FSDBENCH_MODEL_SOURCE"] = source
+    _finish(store, out, envs, stage, stages, profile, prof, home, from_shipped, console)
+
+
+def _run_env(env_name, stage, profile, prof, table_methods, available, store, workers, from_shipped, console):
+    """One environment's stages: dataset and training (unless from shipped models), evaluations."""
+    from fsdbench.evaluation.runner import EvalSpec
+    from fsdbench.evaluation.runner import run as run_eval
+    from fsdbench.evaluation.tables import ABL_ENVS, ABL_METHODS
+    from fsdbench.registry import get_env
+
+    abl = [m for m in ABL_METHODS if m in available and m != "fsdmp"] if env_name in ABL_ENVS else []
+    if not from_shipped:
+        build_and_train(stage, env_name, get_env(env_name).dataset_config(profile), profile,
+                        [*table_methods, *abl], workers, console)
+    spec = EvalSpec([env_name], table_methods, ["train", "extra"], list(prof.Ns), prof.queries, prof.samples,
+                    profile=profile, paper_cells_only=True)
+    stage(f"eval {env_name}", lambda: _eval(run_eval, spec, store, console),
+          f"fsdbench eval --env {env_name} --methods {','.join(table_methods)} --N {' '.join(map(str, prof.Ns))}"
+          f" --queries {prof.queries} --samples {prof.samples} --profile {profile} --store {store.root}")
+    if abl:
+        abl_spec = EvalSpec([env_name], ["fsdmp", *abl], ["train"], list(prof.ablation_Ns), prof.queries,
                             prof.samples, profile=profile)
-            stage(f"ablation eval {env_name}", lambda spec=spec: _eval(run_eval, spec, store, console),
-                  f"fsdbench eval --env {env_name} --methods ablation --setting train --N "
-                  f"{' '.join(map(str, prof.ablation_Ns))} --queries {prof.queries} --samples {prof.samples} "
-                  f"--store {store.root}")
-    store.consolidate(out / "per_query.csv")
+        stage(f"ablation eval {env_name}", lambda: _eval(run_eval, abl_spec, store, console),
+              f"fsdbench eval --env {env_name} --methods ablation --setting train --N "
+              f"{' '.join(map(str, prof.ablation_Ns))} --queries {prof.queries} --samples {prof.samples} "
+              f"--store {store.root}")
+
+
+def _finish(store, out: Path, envs, stage, stages, profile, prof, home, from_shipped, console) -> None:
+    """The run's rows into out/per_query.csv (its cells replace theirs, the other cells stay), the
+    tables and figures from that file, and the run's record."""
+    import pandas as pd
+
+    from fsdbench.evaluation.tables import QUERY_SET_NOTES, render, select_queries
+    from fsdbench.runtime import git_commit
+
+    if len(store.rows()):
+        store.merge_into(out / "per_query.csv")
+    rows = pd.read_csv(out / "per_query.csv") if (out / "per_query.csv").is_file() else store.rows()
     # a store kept from before the reference query set may hold other queries' rows too
-    rows, note = select_queries(store.rows(), "reference"), QUERY_SET_NOTES["reference"]
+    rows, note = select_queries(rows, "reference"), QUERY_SET_NOTES["reference"]
     for which in ("benchmark", "ablation"):
         for fmt, ext in (("md", "md"), ("csv", "csv"), ("latex", "tex")):
             (out / f"table_{which}.{ext}").write_text(render(rows, which, fmt, note=note))
     console.print(render(rows, "benchmark", "md", note=note))
     stage("figures", lambda: figures(rows, envs, out / "figures", console),
           f"fsdbench plot ablation --env ENV --store {out / 'per_query.csv'}; fsdbench plot cross-resolution --env ENV")
-    _write_readme(home, profile, envs, stages, git_commit(), prof, out)
+    _write_readme(home, profile, envs, stages, git_commit(), prof, out, from_shipped)
 
 
 def build_and_train(stage, env_name: str, cfg, profile: str, methods: list[str], workers: int, console) -> None:
@@ -120,10 +148,12 @@ def estimate_text(profile: str, envs: list[str], methods: list[str]) -> str:
     from fsdbench.evaluation.tables import NOT_APPLICABLE
 
     prof = PROFILES[profile]
-    path = shipped.root().parent / "per_query.csv"
-    rows = pd.read_csv(path, usecols=["env", "method", "setting", "N", "plan_seconds", "check_seconds"]) \
-        if path.is_file() else pd.DataFrame(columns=["env", "method", "setting", "N", "plan_seconds", "check_seconds"])
-    per_query = (rows.plan_seconds + rows.check_seconds).groupby([rows.env, rows.method, rows.setting, rows.N]).mean()
+    path = shipped.released_rows()
+    cols = ["env", "method", "setting", "N", "samples", "plan_seconds", "check_seconds"]
+    rows = pd.read_csv(path, usecols=cols) if path.is_file() else pd.DataFrame(columns=cols)
+    # seconds per sample of a query (planning and checking), per cell
+    per_sample = ((rows.plan_seconds + rows.check_seconds) / rows.samples).groupby(
+        [rows.env, rows.method, rows.setting, rows.N]).mean()
     lines = [f"estimated evaluation time ({prof.queries} queries x {prof.samples} samples per cell, from the "
              f"released rows' times in {path}):"]
     for env_name in envs:
@@ -133,11 +163,11 @@ def estimate_text(profile: str, envs: list[str], methods: list[str]) -> str:
                 for N in prof.Ns:
                     if (m, N) in NOT_APPLICABLE:
                         continue
-                    t = per_query.get((env_name, m, setting, N))
+                    t = per_sample.get((env_name, m, setting, N))
                     if t is None or pd.isna(t):
                         unknown.append(f"{m} {setting} N={N}")
                     else:
-                        known += float(t) * prof.queries * prof.samples / 100
+                        known += float(t) * prof.queries * prof.samples
         lines.append(f"  {env_name}: {known / 60:.0f} min" + (f" + {len(unknown)} cells without a timing"
                                                              if unknown else ""))
     return "\n".join(lines)
@@ -149,7 +179,7 @@ def _eval(run_eval, spec, store, console):
         console.print(f"[yellow]note:[/] {note}")
 
 
-def _write_readme(home: Path, profile: str, envs, stages, commit, prof, out: Path) -> None:
+def _write_readme(home: Path, profile: str, envs, stages, commit, prof, out: Path, from_shipped: bool) -> None:
     """The run's record (commit, host, stage wall times and commands) beside its store."""
     import os
 
@@ -163,7 +193,8 @@ def _write_readme(home: Path, profile: str, envs, stages, commit, prof, out: Pat
              f"- date: {time.strftime('%Y-%m-%d %H:%M:%S')}", "", "| stage | wall time (s) | command |", "|---|---|---|"]
     lines += [f"| {s['stage']} | {s['seconds']} | `{s['command']}` |" for s in stages]
     lines += ["", "Regenerate everything: `fsdbench reproduce --profile " + profile + " --env " + ",".join(envs)
-              + f" --out {out}` (stages already done are skipped).", ""]
+              + f" --out {out}" + (" --from-shipped" if from_shipped else "") + "` (stages already done are skipped).",
+              ""]
     home.mkdir(parents=True, exist_ok=True)
     (home / "README.md").write_text("\n".join(lines))
     (home / "stages.json").write_text(json.dumps(stages, indent=2))

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 from pathlib import Path
 
 from fsdbench.errors import CorruptArtifact, UserError
@@ -26,12 +27,19 @@ MAX_FILE_BYTES = 10 * 1024 * 1024  # the largest file a shipped model may hold
 PRECISION_TOLERANCE = 1.0
 #: the regeneration check a test re-plans: reference queries × samples at these N, seed 0
 REGEN_QUERIES, REGEN_SAMPLES, REGEN_N = 2, 16, (64, 1024)
+#: the validation queries × samples on which `release` compares storage precisions (prior, N=64)
+VAL_QUERIES, VAL_SAMPLES = 50, 20
 
 
 def root() -> Path:
     """The shipped models' home: $FSDBENCH_MODELS, else results/models of this checkout."""
     env = os.environ.get("FSDBENCH_MODELS")
     return Path(env) if env else Path(__file__).resolve().parents[1] / "results" / "models"
+
+
+def released_rows() -> Path:
+    """The released per-query rows of this checkout (results/per_query.csv)."""
+    return Path(__file__).resolve().parents[1] / "results" / "per_query.csv"
 
 
 def model_path(method: str, env_name: str, tag: str = "") -> Path:
@@ -60,6 +68,9 @@ def load(directory: Path) -> dict:
     from safetensors.torch import load_file
 
     directory = Path(directory)
+    if not (directory / MANIFEST).exists():
+        raise UserError(f"no shipped model at {directory}; train one (`fsdbench train`) and ship it "
+                        f"(`fsdbench release`), or use the work directory's")
     manifest = read_manifest(directory)
     weights = directory / WEIGHTS
     if not weights.is_file():
@@ -81,10 +92,8 @@ def release(checkpoint: dict, directory: Path, precision: str, extra: dict) -> d
     import torch
     from safetensors.torch import save_file
 
-    from fsdbench.data.storage import atomic_write_bytes
+    from fsdbench.data.storage import write_json
 
-    if precision not in PRECISIONS:
-        raise UserError(f"unknown precision '{precision}'; valid: {', '.join(PRECISIONS)}")
     dtype = {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}[precision]
     state = {k: (v.to(dtype) if v.is_floating_point() else v).contiguous()
              for k, v in checkpoint["ema_state_dict"].items()}
@@ -105,16 +114,16 @@ def release(checkpoint: dict, directory: Path, precision: str, extra: dict) -> d
                 "source_checkpoint": checkpoint.get("sha256", "")[:16], "precision": precision,
                 "weights_sha256": sha256_file(directory / WEIGHTS), "weights_bytes": size,
                 **extra}
-    atomic_write_bytes(directory / MANIFEST, (json.dumps(manifest, indent=1, default=str) + "\n").encode())
+    write_json(directory / MANIFEST, manifest)
     return manifest
 
 
 def update_manifest(directory: Path, **fields) -> dict:
     """Add `fields` to a shipped model's manifest (its weights are untouched)."""
-    from fsdbench.data.storage import atomic_write_bytes
+    from fsdbench.data.storage import write_json
 
     manifest = {**read_manifest(directory), **fields}
-    atomic_write_bytes(Path(directory) / MANIFEST, (json.dumps(manifest, indent=1, default=str) + "\n").encode())
+    write_json(Path(directory) / MANIFEST, manifest)
     return manifest
 
 
@@ -124,38 +133,42 @@ def shipped_models() -> list[tuple[Path, dict]]:
 
 
 def host_cpu() -> str:
-    """The CPU's model name (the budget's minutes depend on it)."""
-    import platform
+    """The CPU's model, vector unit and core count (the budget's minutes depend on them)."""
+    from fsdbench.evaluation.bench import cpu_description
 
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return f"{line.split(':', 1)[1].strip()}, {os.cpu_count()} cores"
-    except OSError:
-        pass
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+    cpu = cpu_description()
+    return f"{cpu['model']} ({cpu['simd']}), {os.cpu_count()} cores"
 
 
-def regeneration_counts(planner, env) -> dict:
-    """Valid samples (of REGEN_SAMPLES, prior, seed 0) on the first REGEN_QUERIES reference queries
-    of the train setting at each N of REGEN_N: the figures the regeneration test re-plans."""
+def valid_counts(planner, env, n_queries: int, samples: int, Ns=REGEN_N) -> tuple[dict, dict]:
+    """Valid samples of each of the first `n_queries` reference queries of the train setting at each
+    N (prior, the planner's seed), keyed `q<query>_N<N>`, and the mean planning seconds per N."""
+    import time
+
     from fsdbench.evaluation import queries
     from fsdbench.geometry.validity import ValidityChecker
     from fsdbench.planner import Problem
 
-    index = queries.set_indices(env, "train", 120)[:REGEN_QUERIES]
-    starts, goals = queries.load(env, "eval", 120)
+    index, starts, goals = queries.select(env, "train", n_queries)
     checker = ValidityChecker(env, "train")
-    counts = {}
-    for q in index:
-        for N in REGEN_N:
-            if planner.supports(N):
-                trajs = planner.plan(Problem(env, "train", starts[q], goals[q]), REGEN_SAMPLES, N)
-                counts[f"q{int(q)}_N{N}"] = int(checker.check(trajs).valid.sum())
-    return counts
+    counts, seconds = {}, {}
+    for N in (n for n in Ns if planner.supports(n)):
+        t = 0.0
+        for q, s, g in zip(index, starts, goals, strict=True):
+            t0 = time.perf_counter()
+            trajs = planner.plan(Problem(env, "train", s, g), samples, N)
+            t += time.perf_counter() - t0
+            counts[f"q{int(q)}_N{N}"] = int(checker.check(trajs).valid.sum())
+        seconds[N] = t / len(index)
+    return counts, seconds
 
 
-def validation_valid_rate(planner, env, queries_: int = 50, samples: int = 20, N: int = 64) -> float:
+def regeneration_counts(planner, env) -> dict:
+    """The figures the regeneration test re-plans: `valid_counts` of REGEN_QUERIES × REGEN_SAMPLES."""
+    return valid_counts(planner, env, REGEN_QUERIES, REGEN_SAMPLES)[0]
+
+
+def validation_valid_rate(planner, env, queries_: int, samples: int, N: int = 64) -> float:
     """Prior valid rate (%) on the first validation queries (never the evaluation queries), seed 0."""
     from fsdbench.evaluation import queries
     from fsdbench.evaluation.curves import quick_valid_rate
@@ -178,6 +191,10 @@ def release_model(method: str, env_name: str, N: int | None = None, precision: s
     cls = get_planner_class(method)
     if not getattr(cls, "learned", False):
         raise UserError(f"planner '{method}' has no trained model to release")
+    if precision != "auto" and precision not in PRECISIONS:
+        raise UserError(f"unknown precision '{precision}'; valid: auto, {', '.join(PRECISIONS)}")
+    if N is not None and not cls.model_per_N:
+        raise UserError(f"planner '{method}' keeps one model for every N; release it without --N")
     env = get_env(env_name)
     options = {"N": N} if cls.model_per_N and N else {}
     tag = cls.tag_for(options) if cls.model_per_N else ""
@@ -188,18 +205,20 @@ def release_model(method: str, env_name: str, N: int | None = None, precision: s
     ck = load_checkpoint(source)
     dest = model_path(method, env_name, tag)
     candidates = PRECISIONS if precision == "auto" else (precision,)
-    if precision != "auto" and precision not in PRECISIONS:
-        raise UserError(f"unknown precision '{precision}'; valid: auto, {', '.join(PRECISIONS)}")
     val_N = int(options.get("N", getattr(cls, "default_N", 64))) if cls.model_per_N else 64
     t0 = time.perf_counter()
     figures, chosen = {}, None
     staging = dest.parent / f".{dest.name}.staging"
-    for p in candidates:
-        release(ck, staging / p, p, {})
-        planner = cls(env, checkpoint=staging / p, **options)
-        figures[p] = round(validation_valid_rate(planner, env, N=val_N), 2)
-        if console:
-            console.print(f"{method} {env_name} stored in {p}: {figures[p]:.2f} % valid on the validation queries")
+    shutil.rmtree(staging, ignore_errors=True)
+    try:
+        for p in candidates:
+            release(ck, staging / p, p, {})
+            planner = cls(env, checkpoint=staging / p, **options)
+            figures[p] = round(validation_valid_rate(planner, env, VAL_QUERIES, VAL_SAMPLES, val_N), 2)
+            if console:
+                console.print(f"{method} {env_name} stored in {p}: {figures[p]:.2f} % valid on the validation queries")
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     for p in reversed(candidates):  # the cheapest first: bf16, fp16, then fp32
         if figures[p] >= figures.get("fp32", figures[p]) - PRECISION_TOLERANCE:
             chosen = p
@@ -210,13 +229,9 @@ def release_model(method: str, env_name: str, N: int | None = None, precision: s
     budget = {"steps": ck.get("step"), "train_minutes": round(ck.get("train_seconds", 0.0) / 60, 2),
               "host_cpu": host_cpu(), "flops_per_step": per_step,
               "flops": per_step * int(ck.get("step", 0)) if per_step else None}
-    manifest = release(ck, dest, chosen, {"budget": budget, "validation_valid_rate": {
-        "queries": 50, "samples": 20, "N": val_N, "by_precision": figures, "tolerance_points": PRECISION_TOLERANCE}})
-    for p in candidates:
-        for f in (staging / p).glob("*"):
-            f.unlink()
-        (staging / p).rmdir()
-    staging.rmdir()
+    release(ck, dest, chosen, {"budget": budget, "validation_valid_rate": {
+        "queries": VAL_QUERIES, "samples": VAL_SAMPLES, "N": val_N, "by_precision": figures,
+        "tolerance_points": PRECISION_TOLERANCE}})
     planner = cls(env, checkpoint=dest, **options)
     manifest = update_manifest(dest, parameters=sum(p.numel() for p in planner.load().parameters()), regeneration={"seed": 0, "samples": REGEN_SAMPLES,
                                                    "valid_counts": regeneration_counts(planner, env)})
@@ -228,14 +243,13 @@ def release_model(method: str, env_name: str, N: int | None = None, precision: s
 
 def backed_cells(per_query: Path | None = None) -> dict[str, str]:
     """checkpoint id -> the released table cells whose rows it produced ("setting N=..., ..."),
-    from results/per_query.csv."""
+    from results/per_query.csv. A shipped model's rows carry its weights' id (their first 16 hex
+    digits); rows of its work-directory original carry `source_checkpoint`."""
     import pandas as pd
 
-    path = per_query or root().parent / "per_query.csv"
+    path = per_query or released_rows()
     if not path.is_file():
         return {}
     rows = pd.read_csv(path, usecols=["env", "setting", "method", "N", "checkpoint_id"]).dropna()
-    out = {}
-    for ck, g in rows.groupby("checkpoint_id"):
-        out[ck] = ", ".join(f"{s} N={n}" for s, n in sorted({(r.setting, int(r.N)) for r in g.itertuples()}))
-    return out
+    return {ck: ", ".join(f"{s} N={n}" for s, n in sorted({(r.setting, int(r.N)) for r in g.itertuples()}))
+            for ck, g in rows.groupby("checkpoint_id")}

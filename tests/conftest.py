@@ -9,6 +9,7 @@ os.environ.setdefault("FSDBENCH_THREADS", "1")
 def workdir(tmp_path, monkeypatch):
     """An isolated artifacts home for a test."""
     monkeypatch.setenv("FSDBENCH_HOME", str(tmp_path / "runs"))
+    monkeypatch.setenv("FSDBENCH_MODELS", str(tmp_path / "shipped"))  # no shipped models unless a test ships one
     return tmp_path / "runs"
 
 

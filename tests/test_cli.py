@@ -143,6 +143,7 @@ class CLI:
     def env(self, plugin: bool = False) -> dict:
         env = dict(os.environ)
         env["FSDBENCH_HOME"] = str(self.home)
+        env["FSDBENCH_MODELS"] = str(self.home / "no-shipped-models")  # only the work directory's models
         env["FSDBENCH_THREADS"] = "1"
         env["COLUMNS"] = "200"  # keep rich tables from wrapping names
         if plugin:

@@ -133,6 +133,7 @@ def test_shipped_models_regenerate_their_committed_valid_counts(method, env_name
 
 def test_shipped_files_stay_within_their_size_limits():
     files = [p for p in shipped.root().rglob("*") if p.is_file()]
+    assert files, f"no shipped models under {shipped.root()}"
     assert all(p.stat().st_size <= shipped.MAX_FILE_BYTES for p in files)
     assert sum(p.stat().st_size for p in files) <= 150 * 2 ** 20
     for directory, manifest in shipped.shipped_models():

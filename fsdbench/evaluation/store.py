@@ -35,7 +35,7 @@ class ResultStore:
         if have is not None and have != stream:
             raise UserError(f"results store {self.root} holds {have}-stream rows; give the {stream} stream its own "
                             f"--store")
-        if have is None or not mark.is_file():
+        if not mark.is_file():
             atomic_write_bytes(mark, (stream + "\n").encode())
 
     def row_path(self, env: str, setting: str, method: str, N: int, query: int) -> Path:
@@ -93,6 +93,9 @@ class ResultStore:
         new = self.rows()
         if not len(new):
             raise UserError(f"the results store {self.root} is empty; run `fsdbench eval` first")
+        if "stream" in new and (new["stream"].fillna("eval") != "eval").any():
+            raise UserError(f"the results store {self.root} holds validation-stream rows; only eval-stream rows "
+                            "go into a per-query CSV of the tables")
         old = pd.read_csv(path) if path.is_file() else new.iloc[:0]
         cells = pd.MultiIndex.from_frame(new[list(self.CELL)]).unique()
         stale = pd.MultiIndex.from_frame(old[list(self.CELL)]).isin(cells)
@@ -106,36 +109,39 @@ class ResultStore:
 LAST_STORE = "last_store.json"  # in the work directory: which store the last eval / reproduce wrote
 
 
+def _last_stores() -> dict:
+    """The work directory's record of the stores the last eval / reproduce runs wrote."""
+    from fsdbench.runtime import workdir
+
+    path = workdir() / LAST_STORE
+    try:
+        return json.loads(path.read_text()) if path.is_file() else {}
+    except json.JSONDecodeError:
+        raise UserError(f"{path} is corrupt; delete it (the stores it points to are untouched)") from None
+
+
 def record_last_store(root: Path, profile: str | None = None) -> None:
     """Remember `root` as the store the last `eval` (or `reproduce --profile P`) wrote here."""
     from fsdbench.runtime import workdir
 
-    path = workdir() / LAST_STORE
-    known = json.loads(path.read_text()) if path.is_file() else {}
+    known = _last_stores()
     known["last"] = str(Path(root).resolve())
     if profile:
         known[profile] = known["last"]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(path, (json.dumps(known, indent=1) + "\n").encode())
+    (workdir()).mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(workdir() / LAST_STORE, (json.dumps(known, indent=1) + "\n").encode())
 
 
 def last_store(profile: str | None = None) -> Path | None:
     """The store the last `eval` or `reproduce` wrote in this work directory (that of `reproduce
     --profile P` when `profile` is given), else <workdir>/store when it exists, else the released
     results/per_query.csv; None for a profile nothing was reproduced with."""
+    from fsdbench import shipped
     from fsdbench.runtime import workdir
 
-    path = workdir() / LAST_STORE
-    try:
-        known = json.loads(path.read_text()) if path.is_file() else {}
-    except json.JSONDecodeError:
-        raise UserError(f"{path} is corrupt; delete it (the stores it points to are untouched)") from None
+    known = _last_stores()
     if profile is not None:
         return Path(known[profile]) if profile in known else None
     if "last" in known:
         return Path(known["last"])
-    if (workdir() / "store").is_dir():
-        return workdir() / "store"
-    from fsdbench import shipped
-
-    return shipped.root().parent / "per_query.csv"  # the released rows of this checkout
+    return workdir() / "store" if (workdir() / "store").is_dir() else shipped.released_rows()

@@ -53,7 +53,8 @@ def method_block(method: str) -> str:
 
 def bench_methods(agg: pd.DataFrame, env: str | None = None, include_probes: bool = False) -> dict[str, list[str]]:
     """Table I's methods per block: the paper's five always, then the other registered planners with
-    rows (in `env`), then the probe models with rows when `include_probes`."""
+    rows (in `env`; extensions and sanity references alike), then the probe models with rows when
+    `include_probes`."""
     present = sorted(set(agg.method if env is None else agg[agg.env == env].method)) if len(agg) else []
     blocks = {"paper": list(BENCH_METHODS),
               "extension": [m for m in present if method_block(m) in ("extension", "reference")]}
@@ -352,6 +353,9 @@ def paired_difference(rows: pd.DataFrame, env: str, a: str, b: str, setting: str
     cell = rows[(rows.env == env) & (rows.setting == setting) & (rows.N == N)]
     va = cell[cell.method == a].set_index("query").valid
     vb = cell[cell.method == b].set_index("query").valid
+    if va.index.duplicated().any() or vb.index.duplicated().any():
+        raise UserError(f"{env} {setting} N={N}: a query has several rows of one method (rows of two query "
+                        "streams in one file?); compare rows of one store")
     shared = va.index.intersection(vb.index)
     if not len(shared):
         raise UserError(f"{a} and {b} share no query in {env} {setting} N={N}")

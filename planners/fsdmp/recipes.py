@@ -73,8 +73,9 @@ GUIDANCE = {
 
 _STEPS = "fsdmp-steps"
 
-#: planner -> profile -> environment -> Recipe. A variant without an entry of its own takes its
-#: base planner's (`FSDMPPlanner.recipe_base`). The smoke and paper profiles have none: FSDConfig's
+#: planner -> profile -> environment -> Recipe, on top of the planner's swapped part (fsdmp-cl's
+#: collision term, weight 10: docs/decisions.md: fsdmp-cl-weight). A variant without an entry of its
+#: own takes its base planner's (`FSDMPPlanner.recipe_base`). The smoke and paper profiles have none: FSDConfig's
 #: defaults, the paper's network and loss.
 RECIPES: dict[str, dict[str, dict[str, Recipe]]] = {
     "fsdmp": {"cpu": {
@@ -87,10 +88,10 @@ RECIPES: dict[str, dict[str, dict[str, Recipe]]] = {
         "warehouse": Recipe(steps=16_000, reason="Table I's warehouse budget", decision=_STEPS),
     }},
     "fsdmp-cl": {"cpu": {
-        "simple2d": Recipe(model={"collision_loss": 10.0, "collision_loss_tmax": 0.6, "fourier_features": 64},
+        "simple2d": Recipe(model={"collision_loss_tmax": 0.6, "fourier_features": 64},
                            steps=30_000, reason="the term on t < 0.6 and 64 Fourier features won on validation",
                            decision="fsdmp-cl-simple2d"),
-        "dense2d": Recipe(model={"collision_loss": 10.0, "collision_loss_rollout": 0.2, "width": 128},
+        "dense2d": Recipe(model={"collision_loss_rollout": 0.2, "width": 128},
                           steps=20_000, reason="rollout inputs and width 128 on 1,000 contexts won on validation",
                           decision="fsdmp-cl-dense2d"),
     }},
