@@ -644,7 +644,7 @@ def table(which: str = typer.Option("all", "--which",
           out: Path = typer.Option(None, "--out"),
           store: Path = typer.Option(None, "--store", help="results store, or a per-query CSV such as "
                                      "results/per_query.csv (default: the store the last eval or reproduce "
-                                     "wrote here, else results/per_query.csv)"),
+                                     "wrote here, else <workdir>/store, else results/per_query.csv)"),
           profile: str = typer.Option(None, "--profile",
                                       help="the store `fsdbench reproduce --profile P` writes"),
           queries: int = typer.Option(None, "--queries",

@@ -155,3 +155,34 @@ def test_release_counts_a_training_steps_flops_from_the_checkpoints_architecture
     assert 1.8 < step_flops(*cls.bench_model(env, 2 * batch, 64, profile="smoke")) / per_step < 2.2
     other = {**ck, "ema_state_dict": {k: v[:1] for k, v in ck["ema_state_dict"].items()}}
     assert checkpoint_step_flops(cls, env, other) is None  # another architecture: not counted
+
+
+def test_release_ships_the_cheapest_precision_within_tolerance_and_models_lists_it(
+        smoke_model, tmp_path, monkeypatch):
+    """`fsdbench release`: from the work directory's checkpoint into the shipped tree, with the
+    validation figure of every candidate precision, the chosen one within PRECISION_TOLERANCE of
+    fp32, the regeneration counts and the budget; `fsdbench models` lists it; --N on a planner
+    without per-N models is refused."""
+    from typer.testing import CliRunner
+
+    from fsdbench.cli import app
+    from fsdbench.errors import UserError
+
+    monkeypatch.setattr(shipped, "VAL_QUERIES", 3)
+    monkeypatch.setattr(shipped, "VAL_SAMPLES", 4)
+    monkeypatch.setenv("FSDBENCH_HOME", str(smoke_model.parents[3]))
+    monkeypatch.setenv("FSDBENCH_MODELS", str(tmp_path / "models"))
+    dest = shipped.release_model("fsdmp", "simple2d")
+    manifest = shipped.read_manifest(dest)
+    figures = manifest["validation_valid_rate"]["by_precision"]
+    assert set(figures) == set(shipped.PRECISIONS) and manifest["precision"] in figures
+    assert figures[manifest["precision"]] >= figures["fp32"] - shipped.PRECISION_TOLERANCE
+    assert manifest["budget"]["steps"] == 60 and manifest["budget"]["flops"] == 60 * manifest["budget"]["flops_per_step"]
+    counts = manifest["regeneration"]["valid_counts"]
+    assert len(counts) == shipped.REGEN_QUERIES * len(shipped.REGEN_N)
+    assert all(0 <= n <= shipped.REGEN_SAMPLES for n in counts.values())
+    assert not list(dest.parent.glob(".*staging*"))  # the candidates' folders are gone
+    out = CliRunner().invoke(app, ["models"])
+    assert out.exit_code == 0 and "simple2d" in out.output and manifest["weights_sha256"][:12] in out.output
+    with pytest.raises(UserError, match="without --N"):
+        shipped.release_model("fsdmp", "simple2d", N=1024)

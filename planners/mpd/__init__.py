@@ -52,6 +52,7 @@ DURATION = 5.0  # trajectory duration (s), mpd-reference §5.1
 #: steps): a time budget, several hours per environment at N = 1024; override with --steps
 #: (docs/decisions.md: mpd-retrain-cpu).
 RETRAIN_CPU_STEPS = 4000
+SMOKE_RETRAIN_STEPS = 20
 
 
 # ---- U-Net depth per resolution ------------------------------------------------------------------
@@ -428,8 +429,9 @@ class MPDRetrainPlanner(MPDPlanner):
         extra = {}
         if profile == "cpu" and N > MPD_N:
             extra = dict(steps=RETRAIN_CPU_STEPS, checkpoint_every=250, val_every=250)
-            if steps is not None:
-                extra["steps"] = steps
-        elif steps is not None:
+        elif profile == "smoke" and N > MPD_N:
+            # a step at N = 1024 costs ~40x one at N = 64: the smoke run proves the stage, in seconds
+            extra = dict(steps=SMOKE_RETRAIN_STEPS, batch_size=8, checkpoint_every=10, val_every=10)
+        if steps is not None:
             extra["steps"] = steps
         return TrainConfig.for_profile(profile, eval_every=eval_every, seed=seed, **extra)
