@@ -186,3 +186,16 @@ def test_release_ships_the_cheapest_precision_within_tolerance_and_models_lists_
     assert out.exit_code == 0 and "simple2d" in out.output and manifest["weights_sha256"][:12] in out.output
     with pytest.raises(UserError, match="without --N"):
         shipped.release_model("fsdmp", "simple2d", N=1024)
+
+
+def test_reproduce_from_shipped_estimates_its_evaluation_from_the_released_rows():
+    """`reproduce --from-shipped` prints, before it starts, the evaluation's expected minutes per
+    environment from the planning and checking times of the released rows of the same cells."""
+    from fsdbench.reproduce import estimate_text
+
+    text = estimate_text("cpu", ["simple2d", "warehouse"], ["fsdmp", "gpmp", "no-such-planner"])
+    lines = text.splitlines()
+    assert lines[0].startswith("estimated evaluation time (50 queries x 100 samples per cell")
+    assert lines[1].startswith("  simple2d: ") and " min" in lines[1]
+    assert "cells without a timing" in lines[1]  # the unknown planner's cells
+    assert lines[2].startswith("  warehouse: ")
