@@ -43,12 +43,6 @@ def probe_name(name: str) -> str:
     return name
 
 
-def print_model_origin(console, planner) -> None:
-    """Say which model a learned planner plans with (work directory or shipped, path, sha256)."""
-    if getattr(planner, "learned", False):
-        console.print(f"model: {planner.model_origin}", markup=False, highlight=False)
-
-
 def parse_vector(text: str, what: str) -> list[float]:
     try:
         vals = [float(v) for v in text.replace(" ", "").split(",") if v != ""]
@@ -480,6 +474,8 @@ def plan(method: str = typer.Option(..., "--method", help="a planner, or planner
     guided = (setting == "extra") if guide is None else guide
     if getattr(planner, "learned", False):
         planner.load()
+        from fsdbench.learned import print_model_origin
+
         print_model_origin(_console(), planner)
     t0 = time.perf_counter()
     trajs = planner.plan(problem, samples, N, guide=guided)
@@ -514,6 +510,8 @@ def diagnose(method: str = typer.Argument("fsdmp", help="fsdmp or one of its var
         raise UserError("--paths must be at least 1")
     planner = make_planner(method, e)
     console = _console()
+    from fsdbench.learned import print_model_origin
+
     print_model_origin(console, planner)
     x, q_s, q_g = diagnostics.training_paths(planner, paths, seed)
     steps, eta = planner.ddim_steps, planner.eta
@@ -764,7 +762,7 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
     import json as _json
 
     from fsdbench.evaluation import plots, queries
-    from fsdbench.learned import model_dir
+    from fsdbench.learned import model_dir, print_model_origin
     from fsdbench.registry import MODEL_TAG_SEP, get_env, get_method_class, make_planner, split_method
 
     valid = ("cross-resolution", "samples", "ablation", "curves", "all")

@@ -114,6 +114,12 @@ class LearnedPlanner(Planner):
         return self._ckpt["sha256"][:16]
 
 
+def print_model_origin(console, planner) -> None:
+    """Say which model a learned planner plans with (work directory or shipped, path, sha256)."""
+    if console is not None and getattr(planner, "learned", False):
+        console.print(f"model: {planner.model_origin}", markup=False, highlight=False)
+
+
 def resolve_model_path(method: str, env_name: str, tag: str = "") -> Path:
     """The model a planner uses: the work directory's checkpoint when it exists, else the shipped
     model's directory (`fsdbench.shipped`) when there is one, else the work directory's path
@@ -143,7 +149,7 @@ def load_model_file(planner, path: Path, command: str, what: str = ""):
 
     torch_setup()
     path = Path(path)
-    if path.is_dir() or path.parent == shipped.root() / planner.name:
+    if path.is_dir() or path.is_relative_to(shipped.root()):  # a shipped model (or its missing directory)
         ck = shipped.load(path)
     elif not path.exists():
         raise UserError(f"no trained {planner.name} model for {planner.env.name}{what} ({path}); run `{command}`")

@@ -53,6 +53,7 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
     from fsdbench.evaluation.metrics import query_metrics
     from fsdbench.evaluation.tables import NOT_APPLICABLE
     from fsdbench.geometry.validity import ValidityChecker
+    from fsdbench.learned import print_model_origin
     from fsdbench.planner import Problem
     from fsdbench.registry import get_env, make_planner
     from fsdbench.runtime import git_commit, progress_bar, torch_setup
@@ -88,9 +89,9 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
                             planner.check_N(N)  # per-N planners (mpd-retrain) select their model here
                             if getattr(planner, "learned", False):
                                 planner.load()
-                                if console is not None and planner.model_origin not in origins:
+                                if planner.model_origin not in origins:
                                     origins.add(planner.model_origin)
-                                    console.print(f"model: {planner.model_origin}", markup=False, highlight=False)
+                                    print_model_origin(console, planner)
                         except UserError as exc:
                             notes.append(f"{label}: {exc}")
                             continue
