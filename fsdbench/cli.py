@@ -819,14 +819,19 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
 @app.command()
 def bench(methods: str = typer.Option("all", "--methods"), out: Path = typer.Option(Path("results"), "--out"),
           env: str = typer.Option("simple2d", "--env", help="point-mass environment for planning times"),
+          only: str = typer.Option("all", "--only", help="all | sections among checker,training,planning,dataset"),
           workdir: Path = WorkdirOpt):
     """Speed: checker throughput, training step time and GFLOP/s, planning time vs N -> results/perf.md."""
     _set_workdir(workdir)
     from fsdbench.evaluation import bench as bench_mod
     from fsdbench.registry import planner_names
 
+    sections = bench_mod.SECTIONS if only == "all" else tuple(only.split(","))
+    bad = [s for s in sections if s not in bench_mod.SECTIONS]
+    if bad:
+        raise UserError(f"unknown bench section '{bad[0]}'; valid: all, {', '.join(bench_mod.SECTIONS)}")
     ms = [m for m in planner_names() if m != "linear"] if methods == "all" else methods.split(",")
-    path = bench_mod.run(out, ms, env, console=_console())
+    path = bench_mod.run(out, ms, env, console=_console(), only=sections)
     _console().print(f"wrote {path}")
 
 

@@ -37,7 +37,8 @@ class Planner:
     learned: bool = False
     #: its block of the tables (fsdbench.evaluation.tables.method_block) when it is not one of the
     #: paper's Table I methods: "extension" (Table I, beside the paper's), "ablation" (Table II's
-    #: variants) or "reference" (a sanity planner that `eval --methods all` leaves out)
+    #: variants), "classical" (Table I's classical reference block, with planning time per sample)
+    #: or "reference" (a sanity planner that `eval --methods all` leaves out)
     table_block: str = "extension"
     #: resolutions the planner supports; None means any N >= 3
     supported_N: tuple[int, ...] | None = None

@@ -202,6 +202,35 @@ def test_mpd_spline_trains_and_plans_any_N(smoke_home):
         _check(planner.plan(Problem(env, setting, Q_S, Q_G), 3, N, guide=guide), 3, N, env)
 
 
+# ---- OMPL RRTConnect --------------------------------------------------------------------------------
+def test_polyline_resampling_keeps_the_path():
+    from fsdbench.data.resample import polyline_to_trajectory
+
+    path = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.5], [0.2, 0.9]])
+    out = polyline_to_trajectory(path, 17)
+    assert out.shape == (17, 2) and np.array_equal(out[0], path[0]) and np.array_equal(out[-1], path[-1])
+    for vertex in path:  # every corner is a waypoint: the polyline is unchanged
+        assert np.isclose(np.abs(out - vertex).sum(axis=1), 0).any()
+    steps = np.linalg.norm(np.diff(out, axis=0), axis=1)
+    assert np.isclose(steps.sum(), np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+    assert polyline_to_trajectory(path, 3).shape == (3, 2)  # fewer points than vertices
+
+
+@pytest.mark.parametrize("N", [64, 1024])
+def test_ompl_rrtconnect_planner(N):
+    """Every sample is the simplified RRTConnect path on the query's obstacles, at the dataset's
+    clearance, so the exact checker accepts it at any N."""
+    from fsdbench.geometry.validity import ValidityChecker
+
+    env = get_env("simple2d")
+    planner = get_planner_class("ompl-rrtconnect")(env, seed=0)
+    assert not planner.learned and planner.table_block == "classical"
+    out = planner.plan(Problem(env, "extra", Q_S, Q_G), 3, N)
+    _check(out, 3, N, env)
+    assert all(planner.found) and len(planner.sample_seconds) == 3
+    assert ValidityChecker(env, "extra").check(out).valid.all()
+
+
 # ---- GPMP ------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("N", [64, 128])
 def test_gpmp_planner(N):

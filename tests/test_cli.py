@@ -81,6 +81,7 @@ COMMANDS: dict[str, tuple[list[str], bool]] = {
     "table-no-reproduced-profile": (["table", "--profile", "paper"], False),
     "train-probe-without-set": (["train", "fsdmp", "--env", "simple2d", "--probe", "wide"], False),
     "train-bad-probe-name": (["train", "fsdmp", "--env", "simple2d", "--set", "width=8", "--probe", "a b"], False),
+    "bench-bad-section": (["bench", "--only", "checker,gpu"], False),
     "plan-fsdmp-no-model": (["plan", "--method", "fsdmp", "--env", "simple2d", "--query", "0"], False),
     "unknown-option": (["envs", "--bogus"], False),
     "plugin-envs": (["envs"], True),
@@ -362,6 +363,7 @@ def test_unknown_env_lists_valid_names(cli):
         ("table-no-reproduced-profile", "nothing was reproduced with --profile paper"),
         ("train-probe-without-set", "--probe names the model that --set trains"),
         ("train-bad-probe-name", "a probe name is"),
+        ("bench-bad-section", "unknown bench section 'gpu'; valid: all, checker"),
     ],
 )
 def test_bad_input(cli, name, expect):

@@ -455,3 +455,22 @@ def test_paired_difference_uses_the_shared_queries_only():
     assert r["lo"] <= r["difference"] <= r["hi"]
     with pytest.raises(UserError, match="share no query"):
         paired_difference(rows, "simple2d", "a", "b", "train", 1024)
+
+
+def test_bench_keeps_the_sections_it_does_not_measure(tmp_path, monkeypatch):
+    """`bench --only S` rewrites section S of perf.md and keeps the others' text."""
+    from fsdbench.evaluation import bench
+
+    text = "\n".join(["# Performance", "", "old header", "", "## Validity checker", "", "old checker", "",
+                      "## Training step (batch 128)", "", "training rows", "", "## Planning time, x", "",
+                      "planning rows", "", "## Dataset throughput", "", "dataset rows", ""])
+    parts = bench._sections_of(text)
+    assert set(parts) == set(bench.SECTIONS)
+    assert parts["training"] == ["## Training step (batch 128)", "", "training rows", ""]
+    (tmp_path / "perf.md").write_text(text)
+    monkeypatch.setattr(bench, "dataset_section", lambda: ["## Dataset throughput", "", "new dataset rows", ""])
+    bench.run(tmp_path, [], only=("dataset",))
+    out = (tmp_path / "perf.md").read_text()
+    assert "training rows" in out and "planning rows" in out and "old checker" in out
+    assert "new dataset rows" in out and "dataset rows\n" not in out.replace("new dataset rows", "")
+    assert "Sections measured at this date: dataset" in out

@@ -195,3 +195,16 @@ def test_one_instance_serves_float32_and_float64():
         c = p.spheres(q.to(dtype))
         assert c.dtype == dtype
         np.testing.assert_allclose(p.links(q.to(dtype))["ee_link"].numpy(), EXPECTED_Q1["ee_link"], atol=2e-6)
+
+
+def test_fused_kinematics_matches_chain_forward_kinematics():
+    """The checker's fused FK (ChainKinematics) against pytorch-kinematics' Chain.forward_kinematics
+    in float64 on random configurations: float64 to 1e-9 m, float32 to 1e-6 m."""
+    p64 = Panda(torch.float64)
+    q = torch.as_tensor(p64.sample_uniform(2000, np.random.default_rng(3)))
+    reference = p64.spheres(q)  # Chain.forward_kinematics and the sphere offsets
+    fused = Panda().kinematics
+    assert (fused.spheres(q) - reference).abs().max() < 1e-9
+    assert (fused.spheres(q.float()).double() - reference).abs().max() < 1e-6
+    lo, hi = (torch.as_tensor(b) for b in Panda().reach_box())
+    assert ((reference >= lo) & (reference <= hi)).all()  # the reach box holds every centre

@@ -10,7 +10,7 @@ import torch
 
 from fsdbench.errors import UserError
 from fsdbench.geometry.fcl_checker import FCLChecker
-from fsdbench.geometry.validity import MPD_POINTS_PER_SEGMENT, ValidityChecker
+from fsdbench.geometry.validity import FLOAT32_BAND, MPD_POINTS_PER_SEGMENT, ValidityChecker
 from fsdbench.registry import get_env
 
 RESOLUTIONS = (3, 64, 1024)
@@ -158,7 +158,7 @@ def test_mpd_checker_skips_waypoints():
     up = np.array([0.0, 1.0])
     traj = np.array([DISC0 + 0.33 * up, DISC0 + 0.13 * up, DISC0 + 0.33 * up])
     assert _checker("dense2d", "train", "mpd").check(traj).reason == ["valid"]
-    exact = _checker("dense2d").check(traj)
+    exact = _checker("dense2d").check(traj, exhaustive=True)
     assert exact.reason == ["obstacle"]
     assert 2 * 40 + 1 <= exact.n_checked[0] <= 2 * 41 + 1  # 0.2 / 0.005 steps per segment, up to round-off
 
@@ -205,3 +205,99 @@ def test_segment_valid_agrees_with_check(env_name, setting, margin):
     ref = chk.check(np.stack([a, b], axis=1)).valid
     assert (fast == ref).all()
     assert 0.05 < fast.mean() < 0.95
+
+
+def _brute_force(vc, trajs):
+    """The reference verdict: every configuration `densify` enumerates, each tested in float64 with
+    the analytic distances (no grid, no band, no early exit)."""
+    t = torch.as_tensor(trajs, dtype=torch.float64)
+    pts, idx = vc.densify(t)
+    flags = [vc._flags(pts[i:i + 8192], 0.0) for i in range(0, len(pts), 8192)]
+    ob, se, ws, _ = (torch.cat(f) for f in zip(*flags, strict=True))
+    colliding = torch.zeros(len(t), dtype=torch.long).index_add_(0, idx, (ob | se | ws).long())
+    return (vc.within_limits(t).all(dim=-1) & (colliding == 0)).numpy(), colliding.numpy(), len(pts)
+
+
+def _trajectory_families(robot, n, N, rng):
+    """Straight lines between a random configuration and a nearby one, resampled to N, half of them
+    with waypoint noise (at N ≤ 64 also large noise): valid and invalid paths near and far from
+    boundaries."""
+    step = 0.6 if robot.dof > 3 else 0.3
+    a = robot.sample_uniform(n, rng)
+    b = a + rng.uniform(-step, step, size=a.shape)
+    trajs = np.linspace(a, b, N, axis=1)
+    sigma = rng.choice([0.0, 0.002] + ([0.05] if N <= 64 else []), size=(n, 1, 1))
+    return trajs + sigma * rng.normal(size=trajs.shape)
+
+
+@pytest.mark.parametrize("name", ["dense2d", "warehouse"])
+def test_early_verdicts_match_brute_force(name):
+    """Coarse-to-fine checking with early exit, float32 with the float64 band, and the exhaustive
+    mode all give the brute-force verdict; the exhaustive mode also its counts. 2,000 trajectories
+    per robot over N ∈ {3, 17, 64, 1024}."""
+    vc = _checker(name)
+    rng = np.random.default_rng(11)
+    n_valid = n_total = 0
+    for N, n in ((3, 800), (17, 600), (64, 400), (1024, 200)):
+        trajs = _trajectory_families(vc.robot, n, N, rng)
+        expected, colliding, n_configs = _brute_force(vc, trajs)
+        early = vc.check(trajs)
+        full = vc.check(trajs, exhaustive=True)
+        assert (early.valid == expected).all(), f"N={N}"
+        assert (full.valid == expected).all(), f"N={N}"
+        assert full.n_checked.sum() == n_configs and (full.n_colliding == colliding).all()
+        assert early.reason == full.reason or all(  # early exit may see another class first
+            (e == "valid") == (f == "valid") for e, f in zip(early.reason, full.reason, strict=True))
+        assert early.n_checked.sum() <= n_configs
+        n_valid += int(expected.sum())
+        n_total += len(expected)
+    assert 200 <= n_valid <= n_total - 200, "the families must mix valid and invalid paths"
+
+
+def test_float32_band_covers_the_round_off():
+    """Configurations within FLOAT32_BAND of a boundary are settled in float64. The band is sound when
+    the float32 clearances err by far less than it: measured on random Panda configurations (sphere
+    centres) and on their obstacle, workspace and self clearances."""
+    env = get_env("warehouse")
+    vc = _checker("warehouse")
+    q = torch.as_tensor(env.robot.sample_uniform(4000, np.random.default_rng(5)))
+    kin = env.robot.kinematics
+    c32, c64 = kin.centres_by_axis(q.float()), kin.centres_by_axis(q)
+    assert (c32.double() - c64).abs().max() < FLOAT32_BAND / 100
+    m32 = vc._obstacle_margin(c32, 0.0)
+    m64 = vc._obstacle_margin(c64, 0.0)
+    assert (m32.double() - m64).abs().max() < FLOAT32_BAND / 50
+    s32, s64 = env.robot.self_margin(c32, torch.float32), env.robot.self_margin(c64, torch.float64)
+    assert (s32.double() - s64).abs().max() < FLOAT32_BAND / 50
+    # and the band is exercised: the verdicts of config_flags equal the float64 ones
+    ob, se, ws = vc.config_flags(q)
+    ob64, se64, ws64, _ = vc._flags(q, 0.0)
+    assert torch.equal(ob, ob64) and torch.equal(se, se64) and torch.equal(ws, ws64)
+
+
+def test_grid_and_analytic_paths_agree():
+    """The tabulated-SDF path (large batches) and the analytic one (small batches) give the same flags."""
+    env = get_env("spheres3d")
+    q = torch.as_tensor(env.robot.sample_uniform(6000, np.random.default_rng(8)))
+    grid = ValidityChecker(env, "train").config_flags(q)
+    analytic = ValidityChecker(env, "train", chunk=1000)
+    flags = [analytic.config_flags(q[i:i + 1000]) for i in range(0, 6000, 1000)]
+    assert analytic._grid is None  # below GRID_MIN_CONFIGS per call: never built
+    for a, b in zip(grid, (torch.cat(f) for f in zip(*flags, strict=True)), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_early_exit_stops_at_the_first_failing_level():
+    """In a batch large enough for coarse-to-fine checking, paths whose first waypoint collides are
+    settled by the waypoints alone; the exhaustive mode checks all of them. Small batches are
+    checked in one pass (the same verdict)."""
+    vc = _checker("dense2d")
+    traj = _line(DISC0, DISC0 + [0.5, 0.0], 64)
+    batch = np.stack([traj] * 40)  # ~4,000 configurations: above ONE_PASS_CONFIGS
+    early, full = vc.check(batch), vc.check(batch, exhaustive=True)
+    assert early.reason == full.reason == ["obstacle"] * 40
+    assert (early.n_checked == 64).all() and (full.n_checked > 64).all()
+    assert vc.check(traj).reason == ["obstacle"]
+    out = traj.copy()
+    out[3] = [1.5, 0.0]  # outside the joint limits: no geometric check at all
+    assert vc.check(out).n_checked[0] == 0 and vc.check(out).reason == ["limits"]

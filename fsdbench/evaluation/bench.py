@@ -64,8 +64,9 @@ def gemm_peak_gflops(n: int = 2048, repeats: int = 5, dtype: str = "fp32") -> fl
     return 2 * n ** 3 / _median_time(lambda: a @ b, repeats, warmup=2) / 1e9
 
 
-def checker_throughput(env_name: str, repeats: int = 5) -> float:
-    """Configurations per second of the batched validity checker (random configurations)."""
+def checker_throughput(env_name: str, repeats: int = 5, all_classes: bool = True) -> float:
+    """Configurations per second of the batched validity checker (random configurations):
+    `all_classes` all three flags of every configuration, else the verdict (`configs_valid`)."""
     import torch
 
     from fsdbench.geometry.validity import ValidityChecker
@@ -73,10 +74,86 @@ def checker_throughput(env_name: str, repeats: int = 5) -> float:
 
     env = get_env(env_name)
     ch = ValidityChecker(env, "extra")
-    n = 200_000 if env.robot.dof == 2 else 16_384
+    n = 200_000 if env.robot.dof == 2 else 65_536
     q = torch.as_tensor(env.robot.sample_uniform(n, np.random.default_rng(0)), dtype=torch.float32)
     _ = ch.grid  # built once per checker, outside the timing
-    return n / _median_time(lambda: ch.config_flags(q), repeats)
+    return n / _median_time(lambda: ch.config_flags(q, all_classes=all_classes), repeats)
+
+
+#: trajectory families of the checker benchmark: (label, N)
+CHECKER_FAMILIES = (("random waypoints", 64), ("straight lines", 1024), ("dataset trajectories", 64))
+
+
+def checker_trajectories(env_name: str, family: str, N: int, count: int = 100) -> np.ndarray | None:
+    """`count` trajectories of a benchmark family: waypoints uniform within the joint limits, straight
+    joint-space lines between uniform configurations, or the work directory's dataset trajectories
+    resampled to N (None without a dataset)."""
+    from fsdbench.registry import get_env
+
+    robot = get_env(env_name).robot
+    rng = np.random.default_rng(1)
+    if family == "random waypoints":
+        return robot.sample_uniform(count * N, rng).reshape(count, N, robot.dof)
+    if family == "straight lines":
+        a, b = robot.sample_uniform(count, rng), robot.sample_uniform(count, rng)
+        return np.linspace(a, b, N, axis=1)
+    from fsdbench.data import dataset as ds
+
+    try:
+        data = ds.load(ds.find(env_name))
+    except UserError:
+        return None
+    return data.at_resolution(N)[:count]
+
+
+def checker_section(threads=(1, 2), say=print) -> list[str]:
+    """The validity checker's throughput at each thread count: configurations/s and trajectories/s
+    (coarse to fine with early exit, the default, and exhaustive: every configuration, as
+    `check(exhaustive=True)` and the evaluation's collision intensity need)."""
+    import torch
+
+    from fsdbench.geometry.validity import ValidityChecker
+    from fsdbench.registry import get_env
+
+    before = torch.get_num_threads()
+    lines = ["## Validity checker", "",
+             "Random configurations: every flag of every configuration (`config_flags`), and the verdict alone "
+             "(`configs_valid`, which skips the self test where an obstacle already collides). Trajectories: "
+             "100 per family, `check` by default (coarse to fine, a trajectory dropped at its first failing "
+             "level) and exhaustive (every configuration). docs/checker.md describes both.", "",
+             "| env | threads | configurations/s, all flags | configurations/s, verdict |", "|---|---|---|---|"]
+    configs = {}
+    for env in (*POINT_MASS_ENVS, "spheres3d", "warehouse"):
+        for t in threads:
+            torch.set_num_threads(t)
+            full, verdict = checker_throughput(env), checker_throughput(env, all_classes=False)
+            configs[(env, t)] = verdict
+            say(f"checker {env}, {t} thread(s): {full:,.0f} configs/s (all flags), {verdict:,.0f} (verdict)")
+            lines.append(f"| {env} | {t} | {full:,.0f} | {verdict:,.0f} |")
+    lines += ["", "| env | family | N | threads | trajectories/s | exhaustive trajectories/s | valid |",
+              "|---|---|---|---|---|---|---|"]
+    missing = False
+    for env in ("spheres3d", "warehouse"):
+        checker = ValidityChecker(get_env(env), "train")
+        _ = checker.grid
+        for family, N in CHECKER_FAMILIES:
+            trajs = checker_trajectories(env, family, N)
+            if trajs is None:
+                missing = True
+                lines.append(f"| {env} | {family} | {N} | -- | -- | -- | no dataset |")
+                continue
+            for t in threads:
+                torch.set_num_threads(t)
+                early = len(trajs) / _median_time(lambda c=checker, x=trajs: c.check(x), 3)
+                full = len(trajs) / _median_time(lambda c=checker, x=trajs: c.check(x, exhaustive=True), 3)
+                valid = checker.check(trajs).valid.mean()
+                say(f"checker {env} {family} N={N}, {t} thread(s): {early:,.1f} traj/s (exhaustive {full:,.1f})")
+                lines.append(f"| {env} | {family} | {N} | {t} | {early:,.1f} | {full:,.1f} | {valid:.0%} |")
+    if missing:
+        lines += ["", "Dataset trajectories need the environment's dataset in the work directory "
+                  "(`fsdbench dataset --env E`)."]
+    torch.set_num_threads(before)
+    return lines + [""]
 
 
 def step_flops(model, batch: dict) -> int:
@@ -243,9 +320,14 @@ def dataset_throughput() -> dict:
     return out
 
 
-def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=None) -> Path:
+SECTIONS = ("checker", "training", "planning", "dataset")
+
+
+def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=None,
+        only: tuple[str, ...] = SECTIONS) -> Path:
+    """Measure the `only` sections and write perf.md; the sections not measured keep their text from
+    the existing perf.md."""
     from fsdbench.diffusion.training import resolve_precision
-    from fsdbench.evaluation.plots import _mpl
     from fsdbench.runtime import git_commit, torch_setup
 
     torch = torch_setup()
@@ -255,20 +337,56 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
     if resolve_precision("auto") == "bf16":  # the precision "auto" trains at here
         peaks["bf16"] = gemm_peak_gflops(dtype="bf16")
     say("GEMM peak: " + ", ".join(f"{k} {v:.1f} GFLOP/s" for k, v in peaks.items()))
-    lines = ["# Performance", "",
-             f"Machine: {cpu['model']} ({cpu['simd']}), {os.cpu_count()} cores, "
-             f"torch {torch.__version__}, {torch.get_num_threads()} threads; commit `{git_commit()}`; "
-             f"{time.strftime('%Y-%m-%d %H:%M')}. Every figure is the median of repeated runs.", "",
-             f"fp32 GEMM peak of this machine: {peak:.1f} GFLOP/s (a 2048 × 2048 matrix product at "
-             f"{torch.get_num_threads()} threads)"
-             + (f"; bf16: {peaks['bf16']:.1f} GFLOP/s" if "bf16" in peaks else "")
-             + "; figures from another day or machine compare only through it.", "",
-             "Regenerate: `fsdbench bench`", "", "## Validity checker", "", "| env | configurations/s |", "|---|---|"]
-    for env in (*POINT_MASS_ENVS, "spheres3d", "warehouse"):
-        r = checker_throughput(env)
-        say(f"checker {env}: {r:,.0f} configs/s")
-        lines.append(f"| {env} | {r:,.0f} |")
-    lines += ["", "## Training step (batch 128, at the method's training N)", "",
+    header = ["# Performance", "",
+              f"Machine: {cpu['model']} ({cpu['simd']}), {os.cpu_count()} cores, "
+              f"torch {torch.__version__}, {torch.get_num_threads()} threads; commit `{git_commit()}`; "
+              f"{time.strftime('%Y-%m-%d %H:%M')}. Every figure is the median of repeated runs.", "",
+              f"fp32 GEMM peak of this machine: {peak:.1f} GFLOP/s (a 2048 × 2048 matrix product at "
+              f"{torch.get_num_threads()} threads)"
+              + (f"; bf16: {peaks['bf16']:.1f} GFLOP/s" if "bf16" in peaks else "")
+              + "; figures from another day or machine compare only through it.", "",
+              "Regenerate: `fsdbench bench`; one section: `fsdbench bench --only checker` (or training, "
+              "planning, dataset).", ""]
+    path = out_dir / "perf.md"
+    kept = _sections_of(path.read_text()) if path.exists() else {}
+    if len(only) < len(SECTIONS):
+        header.insert(3, f"Sections measured at this date: {', '.join(only)}; the others as they were.")
+    builders = {"checker": lambda: checker_section(say=say),
+                "training": lambda: training_section(methods, envs_2d, peaks, say),
+                "planning": lambda: planning_section(methods, envs_2d, out_dir, say),
+                "dataset": dataset_section}
+    lines = list(header)
+    for name in SECTIONS:
+        part = builders[name]() if name in only else kept.get(name, [])
+        lines += part
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines).rstrip() + "\n")
+    return path
+
+
+#: the heading each section of perf.md starts with
+SECTION_HEADINGS = {"checker": "## Validity checker", "training": "## Training step",
+                    "planning": "## Planning time", "dataset": "## Dataset throughput"}
+
+
+def _sections_of(text: str) -> dict[str, list[str]]:
+    """perf.md's sections by name, each its lines up to the next section."""
+    out, current = {}, None
+    for line in text.splitlines():
+        name = next((n for n, h in SECTION_HEADINGS.items() if line.startswith(h)), None)
+        if name:
+            current = name
+            out[name] = []
+        elif line.startswith("## "):
+            current = None
+        if current:
+            out[current].append(line)
+    return {k: v + [""] if v and v[-1] else v for k, v in out.items()}
+
+
+def training_section(methods: list[str], envs_2d: str, peaks: dict, say) -> list[str]:
+    peak = peaks["fp32"]
+    lines = ["## Training step (batch 128, at the method's training N)", "",
               "As the training loop runs it (`TrainConfig.compile`: torch.compile where the model offers it; "
               "`TrainConfig.precision`: the network's products in bf16 where \"auto\" picks it); `eager` is the "
               "same step uncompiled, for the methods that compile; `fp32` the same step at float32, for the "
@@ -299,8 +417,14 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
                          f"| {r['precision']} | {r['step_ms']:.1f} | {r['gflops']:.1f} "
                          f"| {100 * r['gflops'] / peaks.get(r['precision'], peak):.0f} "
                          f"| {'--' if eager is None else f'{eager:.1f}'} | {'--' if fp32 is None else f'{fp32:.1f}'} |")
+    return lines + [""]
+
+
+def planning_section(methods: list[str], envs_2d: str, out_dir: Path, say) -> list[str]:
+    from fsdbench.evaluation.plots import _mpl
+
     Ns = (32, 64, 128, 256, 512, 1024, 2048)
-    lines += ["", f"## Planning time, 100 samples, {envs_2d} (seconds)", "",
+    lines = [f"## Planning time, 100 samples, {envs_2d} (seconds)", "",
               "| method | setting | " + " | ".join(f"N={n}" for n in Ns) + " |", "|---|---|" + "---|" * len(Ns)]
     curves, any_untrained = {}, False
     with tempfile.TemporaryDirectory(prefix="fsdbench-bench-") as tmp:
@@ -324,13 +448,6 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
                   "initialised one of the same architecture (`untrained_checkpoint`): its sampler runs the same "
                   "network evaluations and guidance steps whatever the weights, so the time is the trained "
                   "model's."]
-    lines += ["", "## Dataset throughput", "", "| env | generated | kept | trajectories/min per worker |",
-              "|---|---|---|---|"]
-    for env, r in dataset_throughput().items():
-        lines.append(f"| {env} | {r['generated']} | {r['kept_fraction']:.1%} | {r['traj_per_min_per_worker']:.1f} |")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "perf.md"
-    path.write_text("\n".join(lines) + "\n")
     if curves:
         plt = _mpl()
         fig, ax = plt.subplots(figsize=(5, 3.5))
@@ -342,5 +459,14 @@ def run(out_dir: Path, methods: list[str], envs_2d: str = "simple2d", console=No
         ax.set_ylabel("planning time, 100 samples (s)")
         ax.legend(fontsize=7)
         fig.tight_layout()
+        out_dir.mkdir(parents=True, exist_ok=True)
         fig.savefig(out_dir / "perf_planning.png", dpi=110)
-    return path
+    return lines + [""]
+
+
+def dataset_section() -> list[str]:
+    lines = ["## Dataset throughput", "", "| env | generated | kept | trajectories/min per worker |",
+              "|---|---|---|---|"]
+    for env, r in dataset_throughput().items():
+        lines.append(f"| {env} | {r['generated']} | {r['kept_fraction']:.1%} | {r['traj_per_min_per_worker']:.1f} |")
+    return lines + [""]

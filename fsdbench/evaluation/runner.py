@@ -38,7 +38,7 @@ def parse_methods(spec: str) -> list[str]:
     from fsdbench.registry import get_method_class, planner_names
 
     if spec == "all":
-        return [m for m in planner_names() if method_block(m) in ("paper", "extension")]
+        return [m for m in planner_names() if method_block(m) in ("paper", "extension", "classical")]
     if spec == "ablation":
         return [m for m in planner_names() if m in ABL_METHODS]
     names = [m.strip() for m in spec.split(",") if m.strip()]
@@ -113,7 +113,8 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
                             trajs = planner.plan(problem, spec.samples, N, guide=guide)
                             plan_s = time.perf_counter() - t0
                             t1 = time.perf_counter()
-                            res = checker.check(trajs)
+                            # exhaustive: the collision intensity counts every colliding configuration
+                            res = checker.check(trajs, exhaustive=True)
                             check_s = time.perf_counter() - t1
                             row = {"env": env_name, "setting": setting, "method": method, "N": N, "query": q,
                                    **query_metrics(np.asarray(trajs, dtype=np.float64), res),

@@ -28,6 +28,7 @@ ABL_N = (32, 64, 256, 512, 1024)
 NOT_APPLICABLE = {("mpd", 1024), ("mpd-retrain", 64)}
 #: Table I's blocks: the paper's methods, the other registered planners, probe models
 BLOCK_TITLES = {"paper": "the paper's methods", "extension": "beyond the paper",
+                "classical": "classical reference (outside the paper's comparison; s/sample: planning time per sample)",
                 "probe": "probe models (not part of the benchmark)"}
 
 
@@ -57,7 +58,8 @@ def bench_methods(agg: pd.DataFrame, env: str | None = None, include_probes: boo
     `include_probes`."""
     present = sorted(set(agg.method if env is None else agg[agg.env == env].method)) if len(agg) else []
     blocks = {"paper": list(BENCH_METHODS),
-              "extension": [m for m in present if method_block(m) in ("extension", "reference")]}
+              "extension": [m for m in present if method_block(m) in ("extension", "reference")],
+              "classical": [m for m in present if method_block(m) == "classical"]}
     if include_probes:
         blocks["probe"] = [m for m in present if method_block(m) == "probe"]
     return blocks
@@ -173,8 +175,18 @@ def benchmark_table(agg: pd.DataFrame, vs_paper: bool = True, include_probes: bo
                     for field, title in (("success", "Succ."), ("valid", "Valid")):
                         rec[f"{group} N={N} {title}"] = _cell(agg, env, method, setting, N, field,
                                                               paper if block == "paper" else None)
+                    if block == "classical":
+                        rec[f"{group} N={N} s/sample"] = _seconds_per_sample(agg, env, method, setting, N)
                 recs.setdefault(block, []).append(rec)
     return {block: pd.DataFrame(r) for block, r in recs.items()}
+
+
+def _seconds_per_sample(agg, env, method, setting, N) -> str:
+    m = agg[(agg.env == env) & (agg.method == method) & (agg.setting == setting) & (agg.N == N)]
+    if not len(m) or math.isnan(m.iloc[0].plan_seconds):
+        return "n/r"
+    r = m.iloc[0]
+    return f"{r.plan_seconds * r.queries / r.samples:.3g}"
 
 
 def ablation_table(agg: pd.DataFrame, vs_paper: bool = True) -> pd.DataFrame:
@@ -222,7 +234,7 @@ def long_csv(agg: pd.DataFrame, which: str, include_probes: bool = False) -> pd.
     if which == "ablation":
         keep = agg.env.isin(ABL_ENVS) & agg.method.isin(ABL_METHODS) & (agg.setting == "train")
     else:
-        keep = blocks.isin(["paper", "extension", "reference", *(["probe"] if include_probes else [])])
+        keep = blocks.isin(["paper", "extension", "reference", "classical", *(["probe"] if include_probes else [])])
     paper = paper_tables()[0 if which == "benchmark" else 1]
     out = agg[keep].assign(block=blocks[keep])
     for field in ("success", "valid"):

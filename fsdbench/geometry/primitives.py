@@ -118,6 +118,24 @@ def _all_obstacles_distance(points, obst: dict):
     return best
 
 
+def clearance(points, obst: dict):
+    """The signed distance of `_all_obstacles_distance` for the validity checker (no autograd): the
+    same formulas with explicit square roots, ~20x faster than vector_norm on CPU over a size-3 axis
+    (not differentiable at zero distance, hence not used where gradients or tangents flow)."""
+    import torch
+
+    best = torch.full(points.shape[:-1], float("inf"), dtype=points.dtype, device=points.device)
+    if obst["sphere_r"].numel():
+        d = points[..., None, :] - obst["sphere_c"]
+        best = torch.minimum(best, ((d * d).sum(dim=-1).sqrt() - obst["sphere_r"]).amin(dim=-1))
+    if obst["box_h"].numel():
+        q = (points[..., None, :] - obst["box_c"]).abs_() - obst["box_h"]
+        inside = q.amax(dim=-1).clamp_(max=0.0)
+        q.clamp_(min=0.0)
+        best = torch.minimum(best, ((q * q).sum(dim=-1).sqrt() + inside).amin(dim=-1))
+    return best
+
+
 def box_sdf(points, center, half):
     """Exact signed distance to axis-aligned sharp boxes: outside = Euclidean distance, inside = -depth."""
     import torch
@@ -157,9 +175,40 @@ class DistanceGrid:
         for d in range(len(self.shape) - 2, -1, -1):
             strides[d] = strides[d + 1] * self.shape[d + 1]
         self.strides = strides
+        # the same constants shaped for coordinate-major centres [m, D, S] (float cell arithmetic is
+        # exact here: cell coordinates and flat indices stay far below 2^24)
+        self.lo_list = self.lo.tolist()
+        self.lo_axis = self.lo
+        self.hi_axis = (lo + self.shape * cell).to(self.dtype)
+        self.inv_cell = 1.0 / self.cell
+        self.shape_list = [float(n) for n in self.shape]
+        self.stride_list = [float(n) for n in strides]
 
-    def collides(self, points, radii):
-        """Bool [..., S]: sphere (points [..., S, D], radii [S]) intersects an obstacle (sdf < r)."""
+    def covers(self, lowest, highest):
+        """Bool [m]: every point of a set lies in the grid, from its per-axis extremes [m, D]."""
+        return ((lowest >= self.lo_axis) & (highest < self.hi_axis)).all(dim=1)
+
+    def bounds(self, c, covered):
+        """(upper, lower) bounds [m, S] of the signed distance at centres c [m, D, S] (coordinate-major):
+        the tabulated value ± the cell's half-diagonal; for the sets not `covered` [m] by the grid,
+        upper = +inf and lower = −inf."""
+        import torch
+
+        flat = None
+        for d in range(c.shape[1]):  # per axis: explicit ops beat reductions over the short axis
+            cell = torch.floor((c[:, d] - self.lo_list[d]) * self.inv_cell)
+            flat = cell * self.stride_list[d] if flat is None else flat.add_(cell * self.stride_list[d])
+        g = self.values[flat.long().clamp_(0, len(self.values) - 1)]
+        upper, lower = g + self.half_diag, g - self.half_diag
+        if not bool(covered.all()):
+            upper[~covered], lower[~covered] = float("inf"), float("-inf")
+        return upper, lower
+
+    def collides(self, points, radii, band: float = 0.0):
+        """(hit, borderline), bool [..., S] each, for spheres (points [..., S, D], radii [S]):
+        hit = sdf(centre) < r in the grid's dtype; borderline = |sdf(centre) − r| < `band` (the caller
+        settles those in float64). The tabulated value decides where it is certain by more than the
+        cell's half-diagonal plus the band; the analytic distance decides the rest."""
         import torch
 
         idx = torch.floor((points - self.lo) / self.cell).long()
@@ -167,11 +216,13 @@ class DistanceGrid:
         flat = (idx.clamp(min=0) * self.strides).sum(dim=-1).clamp(max=len(self.values) - 1)
         g = self.values[flat]
         r = radii.to(points.dtype)
-        hit = (g + self.half_diag < r) & inside
-        unsure = ~inside | ((g - self.half_diag < r) & ~hit)
+        reach = self.half_diag + band
+        hit = (g + reach < r) & inside
+        unsure = ~inside | ((g - reach < r) & ~hit)
+        borderline = torch.zeros_like(hit)
         if unsure.any():
             sel = unsure.nonzero(as_tuple=True)
-            p = points[sel]
-            rr = r.expand(unsure.shape)[sel]
-            hit[sel] = signed_distance(p, self.obst) < rr
-        return hit
+            margin = signed_distance(points[sel], self.obst) - r.expand(unsure.shape)[sel]
+            hit[sel] = margin < 0
+            borderline[sel] = margin.abs() < band
+        return hit, borderline

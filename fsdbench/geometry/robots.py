@@ -39,6 +39,10 @@ class Robot:
         """Collision-sphere centres [..., S, workspace_dim] for configurations q [..., dof] (torch)."""
         raise NotImplementedError
 
+    def reach_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """An axis-aligned box holding every collision-sphere centre within the joint limits."""
+        raise NotImplementedError
+
     def self_collision_distance(self, q):
         """Signed self-clearance [..., P] (negative = self-collision), or None for robots without one."""
         return None
@@ -89,6 +93,9 @@ class PointMass(Robot):
 
     def spheres(self, q):
         return q[..., None, :]
+
+    def reach_box(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.q_lower.copy(), self.q_upper.copy()
 
     def step_distance(self, dq):
         import torch
@@ -215,6 +222,17 @@ class Panda(Robot):
         centers = torch.cat(parts, dim=-1).transpose(-1, -2).contiguous()
         return centers.reshape(*q.shape[:-1], len(PANDA_SPHERES), 3)
 
+    def reach_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """An axis-aligned box holding every collision-sphere centre at any configuration."""
+        k = self.kinematics
+        return k.reach_centre - k.reach_radius, k.reach_centre + k.reach_radius
+
+    @cached_property
+    def kinematics(self) -> ChainKinematics:
+        """The same chain composed in fused batched operations: the validity checker's FK."""
+        return ChainKinematics(self.chain, PANDA_FRAMES,
+                               [(PANDA_FRAMES.index(link), off) for link, off, _ in PANDA_SPHERES])
+
     def links(self, q) -> dict:
         mats = self.frame_matrices(q, PANDA_ALL_FRAMES)
         return {name: mats[..., i, :3, 3] for i, name in enumerate(PANDA_ALL_FRAMES)}
@@ -256,6 +274,108 @@ class Panda(Robot):
                           clear(cu, r[upper], bc, br),
                           clear(centers[..., link4, :], r[link4], bc, br)], dim=-1)
 
+    @cached_property
+    def self_pair_radii(self):
+        """Radius sums [P] of the self-collision sphere pairs, in `self_collision_distance`'s order."""
+        import torch
+
+        upper, link2, link4, _, base_r, radii = self._self_groups
+        return torch.cat([(radii[upper][:, None] + radii[link2]).flatten(),
+                          (radii[upper][:, None] + base_r).flatten(),
+                          (radii[link4][:, None] + base_r).flatten()])
+
+    @cached_property
+    def _self_slices(self):
+        """The self-collision groups as slices of PANDA_SPHERES (grouped by frame): upper arm = link5
+        and link6, hand; lower = link2; elbow = link4; the base column is constant."""
+        links = self.sphere_links
+
+        def span(*names):
+            ids = [i for i, link in enumerate(links) if link in names]
+            assert ids == list(range(ids[0], ids[-1] + 1)), names
+            return slice(ids[0], ids[-1] + 1)
+
+        return (span("panda_link5", "panda_link6"), span("panda_hand")), span("panda_link2"), span("panda_link4")
+
+    @cached_property
+    def frame_bounds(self):
+        """Per frame of PANDA_FRAMES: (first sphere, sphere count, bounding radius) with the bound's
+        centre at the mean of the frame's sphere centres (a rigid, affine-invariant point)."""
+        out, first = [], 0
+        for frame in PANDA_FRAMES:
+            mine = [(np.array(off), r) for link, off, r in PANDA_SPHERES if link == frame]
+            centre = np.mean([o for o, _ in mine], axis=0)
+            out.append((first, len(mine), max(float(np.linalg.norm(o - centre)) + r for o, r in mine)))
+            first += len(mine)
+        return out
+
+    def self_far(self, c, band: float):
+        """Bool [M]: every self-collision pair of centres c [M, 3, S] is certainly clear by more than
+        `band`: each upper-arm sphere clears the bounding spheres of link2 and of the base column, and
+        each elbow sphere the base column's, by more than `band` (58 squared distances, not 201)."""
+        uppers, link2, link4 = self._self_slices
+        key = ("_self_far_consts", c.dtype, band)
+        if key not in self.__dict__:
+            _, _, _, base_c, base_r, radii = self._self_groups
+            bc = base_c.mean(dim=0)
+            br = float(((base_c - bc).norm(dim=1) + base_r).max())
+            r2 = self.frame_bounds[PANDA_FRAMES.index("panda_link2")][2]
+            reach = {name: ((radii[sl] + rad + band) ** 2).to(c.dtype)
+                     for name, sl, rad in [("elbow_base", link4, br)] +
+                     [(f"upper{i}_{w}", sl, rad) for i, sl in enumerate(uppers)
+                      for w, rad in (("base", br), ("link2", r2))]}
+            self.__dict__[key] = (bc.to(c.dtype), reach)
+        bc, reach = self.__dict__[key]
+        b2 = c[:, :, link2].mean(dim=2)  # [M, 3]: link2's bounding centre
+
+        def far(sl, centre, name):
+            d = c[:, :, sl]
+            sq = sum((d[:, i] - centre[..., i, None]) ** 2 for i in range(3))  # [M, a]
+            return (sq > reach[name]).all(dim=1)
+
+        ok = far(link4, bc, "elbow_base")
+        for i, sl in enumerate(uppers):
+            ok &= far(sl, bc, f"upper{i}_base") & far(sl, b2, f"upper{i}_link2")
+        return ok
+
+    def self_margin(self, c, dtype):
+        """Per configuration, the smallest (d² − rs²) / (2 rs) over the self-collision sphere pairs, for
+        centres c [M, 3, S] (coordinate-major): its sign is that of the smallest clearance d − rs, and
+        it differs from d − rs by the factor (d + rs) / (2 rs) (≈ 1 near contact)."""
+        import torch
+
+        uppers, link2, link4 = self._self_slices
+        key = ("_self_margin_consts", dtype)
+        if key not in self.__dict__:
+            _, _, _, base_c, base_r, radii = self._self_groups
+            r = radii.to(dtype)
+            bc = base_c.to(dtype).T.contiguous()  # [3, 3]
+
+            def pair(ra, rb):
+                rs = ra[:, None] + rb
+                return rs * rs, 1 / (2 * rs)
+
+            self.__dict__[key] = (bc, (bc * bc).sum(0),
+                                  [(pair(r[u], r[link2]), pair(r[u], base_r.to(dtype))) for u in uppers],
+                                  pair(r[link4], base_r.to(dtype)))
+        bc, bc2, upper_consts, elbow_consts = self.__dict__[key]
+        sq = c[:, 0] * c[:, 0] + c[:, 1] * c[:, 1] + c[:, 2] * c[:, 2]  # [M, S]
+
+        def to_base(sl, consts):  # against the constant base column: one GEMM
+            rs2, inv = consts
+            cross = c[:, :, sl].transpose(1, 2) @ bc  # [M, a, 3]
+            return ((sq[:, sl, None] + bc2 - 2 * cross - rs2) * inv).flatten(1).amin(dim=1)
+
+        best = to_base(link4, elbow_consts)
+        lower = c[:, :, link2]
+        for sl, (c2, cb) in zip(uppers, upper_consts, strict=True):
+            rs2, inv = c2
+            cross = c[:, :, sl].transpose(1, 2) @ lower  # [M, a, 4]
+            d2 = sq[:, sl, None] + sq[:, None, link2] - 2 * cross
+            best = torch.minimum(best, ((d2 - rs2) * inv).flatten(1).amin(dim=1))
+            best = torch.minimum(best, to_base(sl, cb))
+        return best
+
     def self_collision_distance(self, q, centers=None):
         """Sphere-sphere clearances [..., P] over the reference's self-collision link pairs."""
         return self._self_pair_terms(self.spheres(q) if centers is None else centers, squared=False)
@@ -286,6 +406,130 @@ class Panda(Robot):
 
     def step_distance(self, dq):
         return dq.abs().amax(dim=-1)
+
+
+class ChainKinematics:
+    """Collision-sphere centres of a serial revolute/fixed chain for large batches without autograd.
+
+    The robot model is pytorch-kinematics' own: the chain it parsed from the URDF, read through its
+    public frame tree (each frame's link offset, joint offset, joint axis and type). The composition is
+    ours: per frame one GEMM of the running rotation with the constant block [Rs | ps | the parent
+    frame's sphere offsets], then the joint's rotation: for an axis ±z (every Panda joint) two columns
+    recombined with cos q and sin q, for another axis Rodrigues' formula R = A + sin q · AK +
+    (1 − cos q) · AK² (block [Rs | Rs K | Rs K² | ps | …]); no 4×4 matrices, no Transform3d objects. Checked against
+    `Chain.forward_kinematics` in tests/test_fk.py."""
+
+    def __init__(self, chain, frames, spheres):
+        """`frames`: the frames that carry spheres, root to tip; `spheres`: (frame index, offset) each,
+        grouped by frame in `frames` order."""
+        import torch
+
+        joints = chain.get_joint_parameter_names()
+        path, frame = [], chain.find_frame(chain.get_frame_names(exclude_fixed=False)[0])
+        while True:  # the serial path from the root to the last sphere frame
+            path.append(frame)
+            if frame.name == frames[-1]:
+                break
+            nxt = [c for c in frame.children if frames[-1] in self._subtree(c)]
+            if not nxt:
+                raise ValueError(f"frame '{frames[-1]}' is not below the chain's root")
+            frame = nxt[0]
+        offsets = {f: [off for g, off in spheres if g == f] for f in range(len(frames))}
+        self.n_spheres = len(spheres)
+        self.steps = []  # (joint index or -1, constant block [3, C] float64, sphere columns of the previous frame)
+        pending = None  # sphere offsets [3, k] of the frame just composed, emitted by the next GEMM
+        for fr in path:
+            static = torch.eye(4, dtype=torch.float64)
+            for t in (fr.link.offset, fr.joint.offset):
+                if t is not None:
+                    static = static @ t.get_matrix()[0].to(torch.float64)
+            rs, ps = static[:3, :3], static[:3, 3:]
+            if fr.joint.joint_type == "revolute":
+                a = fr.joint.axis.to(torch.float64)
+                a = a / a.norm()
+                joint = joints.index(fr.joint.name)
+                if abs(abs(float(a[2])) - 1) < 1e-12:  # about ±z: R = [c·A0 + s·A1, c·A1 − s·A0, A2]
+                    cols, kind = [rs, ps], ("z", 1.0 if float(a[2]) > 0 else -1.0)
+                else:  # Rodrigues: R = A + sin q · AK + (1 − cos q) · AK²
+                    k = torch.tensor([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]],
+                                     dtype=torch.float64)
+                    cols, kind = [rs, rs @ k, rs @ k @ k, ps], ("axis", 1.0)
+            elif fr.joint.joint_type == "fixed":
+                cols, joint, kind = [rs, ps], -1, ("fixed", 1.0)
+            else:
+                raise ValueError(f"joint type '{fr.joint.joint_type}' of frame '{fr.name}' is not supported")
+            if pending is not None:
+                cols.append(pending)
+            self.steps.append((joint, kind, torch.cat(cols, dim=1), 0 if pending is None else pending.shape[1]))
+            pending = None
+            if fr.name in frames:
+                offs = offsets[frames.index(fr.name)]
+                pending = torch.tensor(offs, dtype=torch.float64).T if offs else None
+        self.last = pending  # the tip frame's spheres, emitted after the loop
+        self._blocks: dict = {}
+        # A ball holding every sphere centre at any q: up to the first moving joint the frames are
+        # fixed; after it, each translation and sphere offset adds at most its length.
+        first = next(i for i, (j, _, _, _) in enumerate(self.steps) if j >= 0)
+        fixed = torch.eye(4, dtype=torch.float64)
+        for fr in path[:first + 1]:
+            for t in (fr.link.offset, fr.joint.offset):
+                if t is not None:
+                    fixed = fixed @ t.get_matrix()[0].to(torch.float64)
+        reach = sum(float(block[:, 3 if kind[0] != "axis" else 9].norm())
+                    for _, kind, block, _ in self.steps[first + 1:])
+        longest = max(float(torch.tensor(off, dtype=torch.float64).norm()) for _, off in spheres)
+        self.reach_centre, self.reach_radius = fixed[:3, 3].numpy(), reach + longest
+
+    @staticmethod
+    def _subtree(frame) -> set:
+        names, stack = set(), [frame]
+        while stack:
+            f = stack.pop()
+            names.add(f.name)
+            stack.extend(f.children)
+        return names
+
+    def _constants(self, dtype):
+        if dtype not in self._blocks:
+            self._blocks[dtype] = ([b.to(dtype) for _, _, b, _ in self.steps],
+                                   None if self.last is None else self.last.to(dtype))
+        return self._blocks[dtype]
+
+    def spheres(self, q):
+        """Sphere centres [M, S, 3] for configurations q [M, dof], in q's dtype."""
+        return self.centres_by_axis(q).transpose(1, 2)
+
+    def centres_by_axis(self, q):
+        """Sphere centres [M, 3, S] (coordinate-major, contiguous) for q [M, dof], in q's dtype."""
+        import torch
+
+        blocks, last = self._constants(q.dtype)
+        M = q.shape[0]
+        cos, sin = torch.cos(q)[:, :, None], torch.sin(q)[:, :, None]  # [M, dof, 1]
+        out = torch.empty(M, 3, self.n_spheres, dtype=q.dtype)
+        rot = torch.eye(3, dtype=q.dtype).expand(M, 3, 3).contiguous()
+        pos = torch.zeros(M, 3, 1, dtype=q.dtype)
+        filled = 0
+        for (joint, (kind, sign), _, emit), block in zip(self.steps, blocks, strict=True):
+            prod = (rot.reshape(M * 3, 3) @ block).reshape(M, 3, -1)  # [M, 3, C]; a 2D GEMM is 2x a batched one
+            if emit:  # the previous frame's spheres: its position plus its rotation times their offsets
+                out[:, :, filled:filled + emit] = pos + prod[:, :, -emit:]
+                filled += emit
+            if kind == "z":
+                c, s = cos[:, joint], sin[:, joint] * sign  # [M, 1]
+                a0, a1 = prod[:, :, 0], prod[:, :, 1]
+                rot = torch.stack([a0 * c + a1 * s, a1 * c - a0 * s, prod[:, :, 2]], dim=2)
+                pos = pos + prod[:, :, 3:4]
+            elif kind == "axis":
+                c, s = cos[:, joint, :, None], sin[:, joint, :, None]
+                rot = torch.addcmul(torch.addcmul(prod[:, :, 0:3], s, prod[:, :, 3:6]), 1 - c, prod[:, :, 6:9]).contiguous()
+                pos = pos + prod[:, :, 9:10]
+            else:
+                rot = prod[:, :, 0:3].contiguous()
+                pos = pos + prod[:, :, 3:4]
+        if last is not None:
+            out[:, :, filled:] = pos + (rot.reshape(M * 3, 3) @ last).reshape(M, 3, -1)
+        return out
 
 
 ROBOTS = {"pointmass": PointMass, "panda": Panda}
