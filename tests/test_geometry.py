@@ -195,3 +195,21 @@ def test_distance_grid_float64_points_match_float64_sdf():
     pts = torch.tensor(pts)[:, None, :]
     r = torch.tensor([0.01], dtype=F64)
     assert torch.equal(grid.collides(pts, r), signed_distance(pts, obstacles.tensors(F64)) < r)
+
+
+@pytest.mark.parametrize("name", ["dense2d", "warehouse"])
+def test_distance_grid_bounds_hold_the_distance(name):
+    """`bounds` (the checker's path): lower ≤ sdf ≤ upper wherever the grid covers the points, and
+    uncovered sets get (−inf, +inf)."""
+    env = get_env(name)
+    obstacles = env.obstacles("extra")
+    lo, hi = env.workspace_arrays()
+    grid = DistanceGrid(obstacles, lo - 0.1, hi + 0.1, 0.005 if obstacles.dim == 2 else 0.03)
+    rng = np.random.default_rng(4)
+    pts = torch.tensor(rng.uniform(lo - 0.2, hi + 0.2, size=(3000, 5, obstacles.dim)), dtype=torch.float32)
+    covered = grid.covers(pts.amin(dim=1), pts.amax(dim=1))
+    assert covered.any() and (~covered).any()
+    upper, lower = grid.bounds(pts.transpose(1, 2), covered)
+    sdf = signed_distance(pts.double(), obstacles.tensors(F64))
+    assert ((lower.double() <= sdf) & (sdf <= upper.double()))[covered].all()
+    assert torch.isinf(upper[~covered]).all() and torch.isinf(lower[~covered]).all()

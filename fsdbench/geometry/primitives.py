@@ -204,11 +204,8 @@ class DistanceGrid:
             upper[~covered], lower[~covered] = float("inf"), float("-inf")
         return upper, lower
 
-    def collides(self, points, radii, band: float = 0.0):
-        """(hit, borderline), bool [..., S] each, for spheres (points [..., S, D], radii [S]):
-        hit = sdf(centre) < r in the grid's dtype; borderline = |sdf(centre) − r| < `band` (the caller
-        settles those in float64). The tabulated value decides where it is certain by more than the
-        cell's half-diagonal plus the band; the analytic distance decides the rest."""
+    def collides(self, points, radii):
+        """Bool [..., S]: sphere (points [..., S, D], radii [S]) intersects an obstacle (sdf < r)."""
         import torch
 
         idx = torch.floor((points - self.lo) / self.cell).long()
@@ -216,13 +213,11 @@ class DistanceGrid:
         flat = (idx.clamp(min=0) * self.strides).sum(dim=-1).clamp(max=len(self.values) - 1)
         g = self.values[flat]
         r = radii.to(points.dtype)
-        reach = self.half_diag + band
-        hit = (g + reach < r) & inside
-        unsure = ~inside | ((g - reach < r) & ~hit)
-        borderline = torch.zeros_like(hit)
+        hit = (g + self.half_diag < r) & inside
+        unsure = ~inside | ((g - self.half_diag < r) & ~hit)
         if unsure.any():
             sel = unsure.nonzero(as_tuple=True)
-            margin = signed_distance(points[sel], self.obst) - r.expand(unsure.shape)[sel]
-            hit[sel] = margin < 0
-            borderline[sel] = margin.abs() < band
-        return hit, borderline
+            p = points[sel]
+            rr = r.expand(unsure.shape)[sel]
+            hit[sel] = signed_distance(p, self.obst) < rr
+        return hit
