@@ -323,6 +323,11 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
           probe: str = typer.Option(None, "--probe", help="short name of the probe model that --set trains: "
                                     "models/<method>/<env>-<NAME>, evaluated as <method>@<NAME> (default: "
                                     "the settings, set-KEYVALUE-...)"),
+          budget_tflop: float = typer.Option(None, "--budget-tflop",
+                                             help="training compute in TFLOP (forward + backward, counted): sets "
+                                                  "the steps from the measured FLOPs of one step"),
+          keep_every: int = typer.Option(None, "--keep-every",
+                                         help="also keep every K-th step's checkpoint (step-K.pt beside last.pt)"),
           extra_data: str = typer.Option(None, "--extra-data",
                                          help="a distilled dataset (`fsdbench distill`; a directory, or its "
                                               "name under <workdir>/distilled/) trained on after the expert "
@@ -361,6 +366,13 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
         extra.update(model_over, train_overrides=train_over, tag=probe_name(probe) if probe else settings_tag(set_))
     elif probe:
         raise UserError("--probe names the model that --set trains; give the settings with --set KEY=VALUE")
+    if budget_tflop is not None and steps is not None:
+        raise UserError("--budget-tflop and --steps both set the number of steps; give one")
+    if keep_every is not None and keep_every < 1:
+        raise UserError(f"--keep-every must be at least 1, got {keep_every}")
+    budget = {k: v for k, v in (("budget_tflop", budget_tflop), ("keep_every", keep_every)) if v is not None}
+    if budget:
+        extra["train_overrides"] = {**extra.get("train_overrides", {}), **budget}
     console = _console()
     if env is None:
         from fsdbench.runtime import workdir as wd

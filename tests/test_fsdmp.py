@@ -776,3 +776,32 @@ def test_a_resume_under_another_step_count_says_its_schedule_changes(tmp_path):
     text = out.getvalue()
     assert "trained to step 4 of a 4-step schedule" in text and "6-step schedule" in text
     assert training.load_checkpoint(tmp_path / "last.pt")["step"] == 6
+
+
+def test_training_counts_its_flops_and_a_tflop_budget_sets_the_steps(tmp_path):
+    """The loop counts one step's forward + backward FLOPs (FlopCounterMode) and records them, the
+    host CPU and the cumulated FLOPs in the checkpoint and the log; `budget_tflop` turns a budget into
+    steps; `keep_every` keeps the checkpoints along the way."""
+    import json
+
+    from fsdbench.diffusion import training
+
+    g = torch.Generator().manual_seed(0)
+    data = {"b0": torch.randn(32, 8, 2, generator=g) * 0.3, "q_s": torch.rand(32, 2, generator=g) - 0.5,
+            "q_g": torch.rand(32, 2, generator=g) - 0.5}
+    model = _model()
+    idx = torch.randint(0, 32, (8,), generator=torch.Generator().manual_seed(0))
+    per_step = training.step_flops(model, training._batch(data, idx))
+    assert per_step > 0
+    cfg = training.TrainConfig(batch_size=8, warmup=1, ema_warmup=1, val_every=2, checkpoint_every=100,
+                               budget_tflop=5.5 * per_step / 1e12, keep_every=2, compile=False)
+    training.train(_model(), data, data, cfg, tmp_path, {"dataset_id": "synthetic"}, progress=False)
+    ck = training.load_checkpoint(tmp_path / "last.pt")
+    assert ck["step"] == ck["train_config"]["steps"] == 6  # ceil(5.5)
+    assert ck["flops_per_step"] == per_step and ck["train_flops"] == 6 * per_step and ck["host_cpu"]
+    assert sorted(p.name for p in tmp_path.glob("step-*.pt")) == ["step-2.pt", "step-4.pt", "step-6.pt"]
+    assert training.load_checkpoint(tmp_path / "step-4.pt")["step"] == 4
+    log = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [r["flops"] for r in log] == [2 * per_step, 4 * per_step, 6 * per_step]
+    with pytest.raises(UserError, match="--budget-tflop must be positive"):
+        training.steps_for_budget(0.0, per_step)

@@ -145,7 +145,8 @@ def test_release_counts_a_training_steps_flops_from_the_checkpoints_architecture
     its training batch and N, the same count `fsdbench bench` takes; a step of twice the batch
     counts about twice the FLOPs."""
     from fsdbench.diffusion.checkpoint import load_checkpoint
-    from fsdbench.evaluation.bench import checkpoint_step_flops, step_flops
+    from fsdbench.diffusion.training import step_flops
+    from fsdbench.evaluation.bench import checkpoint_step_flops
 
     cls, env = get_planner_class("fsdmp"), get_env("simple2d")
     ck = load_checkpoint(smoke_model)

@@ -55,6 +55,12 @@ class TrainConfig:
     # float32 elsewhere (emulated bfloat16 would be slower). See `resolve_precision`
     # (docs/decisions.md: training-precision).
     precision: str = "auto"
+    # a training budget in TFLOP (forward + backward of the real batch shapes, counted by
+    # `step_flops`): sets `steps` to ceil(budget / FLOPs per step) when the run starts
+    budget_tflop: float | None = None
+    # also keep the checkpoint of every K-th step as step-<K>.pt beside last.pt (0: only last.pt),
+    # so that a learning curve can pick the released model
+    keep_every: int = 0
 
     @classmethod
     def for_profile(cls, profile: str, **overrides) -> TrainConfig:
@@ -69,6 +75,23 @@ class TrainConfig:
         }[profile]
         cfg = cls(profile=profile, **base)
         return apply_overrides(cfg, **overrides)
+
+
+def step_flops(model, batch: dict) -> int:
+    """FLOPs of one training step's forward and backward pass on `batch` (torch's FlopCounterMode:
+    matrix products and convolutions), counted eager: compiled kernels hide their ops."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as fc:
+        model.loss(**batch, generator=torch.Generator().manual_seed(0)).backward()
+    model.zero_grad(set_to_none=True)
+    return int(fc.get_total_flops())
+
+
+def steps_for_budget(budget_tflop: float, flops_per_step: int) -> int:
+    if budget_tflop <= 0:
+        raise UserError(f"--budget-tflop must be positive, got {budget_tflop:g}")
+    return max(1, math.ceil(budget_tflop * 1e12 / flops_per_step))
 
 
 def lr_at(cfg: TrainConfig, step: int) -> float:
@@ -166,6 +189,22 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = run_dir / "last.pt"
     log_path = run_dir / "log.jsonl"
+    n = len(next(iter(train_data.values())))
+    if n == 0:
+        raise UserError("the training set is empty")
+    old = load_checkpoint(ckpt_path) if ckpt_path.exists() else None
+    # the compute of one step, counted on the eager model before any compile (a checkpoint keeps it,
+    # so a resumed run reports the same budget)
+    flops_per_step = (old or {}).get("flops_per_step") or step_flops(
+        model, _batch(train_data, torch.randint(0, n, (cfg.batch_size,), generator=torch.Generator().manual_seed(0))))
+    if cfg.budget_tflop is not None:
+        cfg = replace(cfg, steps=steps_for_budget(cfg.budget_tflop, flops_per_step))
+        if console:
+            console.print(f"budget {cfg.budget_tflop:g} TFLOP at {flops_per_step / 1e9:.2f} GFLOP per step: "
+                          f"{cfg.steps:,} steps")
+    from fsdbench.shipped import host_cpu
+
+    host = host_cpu()
     opt = make_optimizer(model, cfg)
     ema = EMA(model, cfg.ema_decay, cfg.ema_warmup)
     precision = history = prepare_model(model, cfg)  # history: every precision the checkpoint has seen
@@ -176,8 +215,8 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
                       "per process; `--set compile=false` runs eager)")
     step = 0
     wall = 0.0
-    if ckpt_path.exists():
-        ck = load_checkpoint(ckpt_path)
+    if old is not None:
+        ck = old
         if ck.get("dataset_id", meta.get("dataset_id")) != meta.get("dataset_id"):
             raise UserError(f"{ckpt_path} was trained on {ck['dataset_id']}, this run's data are "
                             f"{meta['dataset_id']}; remove it or use another --workdir")
@@ -206,17 +245,19 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
                 console.print(f"[yellow]note:[/] {ckpt_path} trained at {history} so far; this run goes on at {precision}")
             history = f"{history}+{precision}"
     _drop_log_after(log_path, step)  # records of an interrupted run past its last checkpoint (or all)
-    n = len(next(iter(train_data.values())))
-    if n == 0:
-        raise UserError("the training set is empty")
 
     def checkpoint(val: float | None):
         save_checkpoint(ckpt_path, {
             "model_class": class_path(model), "init_args": model.init_args,
             "state_dict": model.state_dict(), "ema_state_dict": ema.state_dict(),
             "optimizer": opt.state_dict(), "step": step, "train_config": asdict(cfg),
-            "train_seconds": wall, "val_loss": val, "training_precision": history, **meta,
+            "train_seconds": wall, "val_loss": val, "training_precision": history,
+            "flops_per_step": flops_per_step, "train_flops": flops_per_step * step, "host_cpu": host, **meta,
         })
+        if cfg.keep_every and step % cfg.keep_every == 0:
+            import shutil
+
+            shutil.copyfile(ckpt_path, run_dir / f"step-{step}.pt")
 
     def log(rec: dict):
         with open(log_path, "a") as f:
@@ -251,14 +292,16 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
             rec = None
             if step % cfg.val_every == 0 or step == cfg.steps:
                 val = validation_loss(ema.model, val_data, cfg.seed)
-                rec = {"step": step, "loss": ema_loss, "val_loss": val, "train_seconds": wall, "precision": precision}
+                rec = {"step": step, "loss": ema_loss, "val_loss": val, "train_seconds": wall,
+                       "flops": flops_per_step * step, "precision": precision}
             if eval_hook is not None and cfg.eval_every and (step % cfg.eval_every == 0 or step == cfg.steps):
-                rec = dict(rec or {"step": step, "loss": ema_loss, "train_seconds": wall})
+                rec = dict(rec or {"step": step, "loss": ema_loss, "train_seconds": wall, "flops": flops_per_step * step})
                 rec.update(eval_hook(step, ema.model))
             if rec:
                 log(rec)
             now = time.perf_counter()
-            if step % cfg.checkpoint_every == 0 or step == cfg.steps or now - t_ckpt >= cfg.checkpoint_seconds:
+            if (step % cfg.checkpoint_every == 0 or step == cfg.steps or now - t_ckpt >= cfg.checkpoint_seconds
+                    or (cfg.keep_every and step % cfg.keep_every == 0)):
                 checkpoint(val)
                 t_ckpt = now
             if now - t_last > 1.0 or step == cfg.steps:

@@ -156,18 +156,6 @@ def checker_section(threads=(1, 2), say=print) -> list[str]:
     return lines + [""]
 
 
-def step_flops(model, batch: dict) -> int:
-    """FLOPs of one training step's forward and backward pass on `batch` (torch's FlopCounterMode:
-    matrix products and convolutions), counted eager: compiled kernels hide their ops."""
-    import torch
-    from torch.utils.flop_counter import FlopCounterMode
-
-    with FlopCounterMode(display=False) as fc:
-        model.loss(**batch, generator=torch.Generator().manual_seed(0)).backward()
-    model.zero_grad(set_to_none=True)
-    return int(fc.get_total_flops())
-
-
 def checkpoint_step_flops(cls, env, checkpoint: dict) -> int | None:
     """FLOPs of one training step of a checkpoint's model at its training batch and N, from a fresh
     model of the same architecture (`cls.bench_model`); None where that architecture differs (a
@@ -181,6 +169,8 @@ def checkpoint_step_flops(cls, env, checkpoint: dict) -> int | None:
     shapes = {k: tuple(v.shape) for k, v in model.state_dict().items()}
     if shapes != {k: tuple(v.shape) for k, v in checkpoint["ema_state_dict"].items()}:
         return None
+    from fsdbench.diffusion.training import step_flops
+
     return step_flops(model, batch)
 
 
@@ -208,6 +198,8 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
 
     def step():
         train_step(model, opt, ema, batch_data, g, cfg.grad_clip, step=1)
+
+    from fsdbench.diffusion.training import step_flops
 
     flops = step_flops(model, batch_data)
     # as the training loop runs it (torch.compile, whose compile is a warm-up; the precision)

@@ -317,17 +317,17 @@ class MPDPlanner(LearnedPlanner):
                             f"`fsdbench train mpd-retrain --env {env_name} --N {N}`")
 
     @classmethod
-    def train_config(cls, profile: str, N: int, steps, eval_every, seed):
+    def train_config(cls, profile: str, N: int, steps, eval_every, seed, overrides: dict | None = None):
         from fsdbench.diffusion.training import TrainConfig
 
         # the profile's budget (cpu: 20,000 steps) unless --steps (docs/decisions.md: mpd-cpu-steps)
-        return TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed)
+        return TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed, **(overrides or {}))
 
     @classmethod
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = MPD_N,
               console=None, progress: bool = True, eval_every: int | None = None,
               dataset_profile: str | None = None, seed: int | None = None,
-              contexts: int | None = None, **model_overrides):
+              contexts: int | None = None, train_overrides: dict | None = None, **model_overrides):
         from fsdbench.data.resample import resample
         from fsdbench.diffusion.training import train
         from fsdbench.registry import get_env
@@ -343,7 +343,7 @@ class MPDPlanner(LearnedPlanner):
                             f"and needs N divisible by {2 ** (unet_levels(N) - 1)}; nearest supported: "
                             f"{', '.join(map(str, _nearest_supported(N)))}")
         mults = tuple(model_overrides.pop("mults", mults))
-        tcfg = cls.train_config(profile, N, steps, eval_every, seed)
+        tcfg = cls.train_config(profile, N, steps, eval_every, seed, train_overrides)
         data = training_dataset(env_name, dataset_profile or profile, contexts)
         # positions by the dataset's cubic interpolant; velocities (a function of time) resampled the same way
         pos = data.at_resolution(N)
@@ -423,7 +423,7 @@ class MPDRetrainPlanner(MPDPlanner):
         pass
 
     @classmethod
-    def train_config(cls, profile: str, N: int, steps, eval_every, seed):
+    def train_config(cls, profile: str, N: int, steps, eval_every, seed, overrides: dict | None = None):
         from fsdbench.diffusion.training import TrainConfig
 
         extra = {}
@@ -434,4 +434,4 @@ class MPDRetrainPlanner(MPDPlanner):
             extra = dict(steps=SMOKE_RETRAIN_STEPS, batch_size=8, checkpoint_every=10, val_every=10)
         if steps is not None:
             extra["steps"] = steps
-        return TrainConfig.for_profile(profile, eval_every=eval_every, seed=seed, **extra)
+        return TrainConfig.for_profile(profile, eval_every=eval_every, seed=seed, **extra, **(overrides or {}))

@@ -278,7 +278,7 @@ class MPDSplinePlanner(LearnedPlanner):
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = 64,
               console=None, progress: bool = True, eval_every: int | None = None,
               dataset_profile: str | None = None, seed: int | None = None,
-              contexts: int | None = None, **model_overrides):
+              contexts: int | None = None, train_overrides: dict | None = None, **model_overrides):
         from fsdbench.diffusion.training import TrainConfig, train
         from fsdbench.registry import get_env
         from fsdbench.runtime import torch_setup
@@ -289,7 +289,8 @@ class MPDSplinePlanner(LearnedPlanner):
         n_learn = learnable_count(desired)
         arch = {**cls.architecture(env), **model_overrides}
         # the profile's budget (cpu: 20,000 steps) unless --steps (docs/decisions.md: mpd-spline-cpu)
-        tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed)
+        tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed,
+                                       **(train_overrides or {}))
         data = training_dataset(env_name, dataset_profile or profile, contexts)
         trajs = data.at_resolution(int(N)).astype(np.float64)  # N = 64: the stored trajectories
         model = MPDSplineDiffusion(env.robot.dof, n_learn, **arch)
