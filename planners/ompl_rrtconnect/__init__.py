@@ -40,16 +40,13 @@ class OMPLRRTConnectPlanner(Planner):
         if not _SEEDED:
             seed_ompl(int(self.options.get("seed", 0)))
             _SEEDED.append(int(self.options.get("seed", 0)))
-        cache = self.__dict__.setdefault("_setups", {})
-        if setting not in cache:
-            robot = self.env.robot
-            cfg = DatasetConfig.for_env(str(self.options.get("profile", "cpu")), robot.name)
-            cutoff = ValidityChecker(self.env, setting, margin=robot.dataset_cutoff)
-            rrt = RRTConnectPlanner(robot.q_lower, robot.q_upper,
-                                    _state_checker(self.env, setting, robot.dataset_cutoff, cutoff),
-                                    cutoff.segment_valid, cfg.rrt_range)
-            cache[setting] = (rrt, cfg)
-        return cache[setting]
+        robot = self.env.robot
+        cfg = DatasetConfig.for_env(str(self.options.get("profile", "cpu")), robot.name)
+        cutoff = ValidityChecker(self.env, setting, margin=robot.dataset_cutoff)
+        rrt = RRTConnectPlanner(robot.q_lower, robot.q_upper,
+                                _state_checker(self.env, setting, robot.dataset_cutoff, cutoff),
+                                cutoff.segment_valid, cfg.rrt_range)
+        return rrt, cfg
 
     def settings(self, guide: bool) -> dict:
         from fsdbench.config import DatasetConfig
