@@ -31,6 +31,8 @@ class LearnedPlanner(Planner):
 
     learned = True
     model_tag: str = ""
+    #: TrainConfig overrides of the planner's training (a `-cl` variant: the collision term)
+    train_defaults: dict = {}
     #: whether `<name>@<tag>` selects a probe model (models/<name>/<env>-<tag>, from `train --set`)
     takes_model_tag = True
     #: whether the planner keeps one checkpoint per trajectory resolution N (mpd-retrain) rather
@@ -208,6 +210,16 @@ def extra_data_tag(data, tag: str = "") -> str:
         return tag
     key, pairs = extra_id.split(":")[0].rsplit("-", 1)[-1], Dataset.contexts_in_id(extra_id)
     return "-".join(t for t in (tag, f"distilled-{key}-{pairs}pairs") if t)
+
+
+def collision_cost(env, train_config):
+    """The training setting's cost of the training loop's collision term (None when it has none):
+    the guidance cost (collision and workspace hinge) with the term's margin."""
+    if not train_config.collision_weight:
+        return None
+    from fsdbench.diffusion.guidance import TrajectoryCost
+
+    return TrajectoryCost(env, "train", train_config.collision_margin)
 
 
 def training_meta(method: str, env_name: str, data, N: int, profile: str, **extra) -> dict:

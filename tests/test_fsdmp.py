@@ -340,26 +340,71 @@ def test_guidance_cost_grid_is_independent_of_N():
     assert "grid" in keep(asdict(GuideConfig(grid=128)), GuideConfig.LATER_FIELDS)
 
 
-def test_collision_loss_adds_the_guidance_cost_of_low_noise_estimates():
-    """`collision_loss` adds weight × the training cost of x̂₀ for samples with t < tmax: nothing when
-    no sample qualifies (tmax = 0), a positive term when x̂₀ crosses an obstacle; without the cost it
-    refuses to train."""
+def test_the_training_loops_collision_term_costs_low_noise_estimates():
+    """The shared loop's collision term adds weight × the training cost of x̂₀ for samples with
+    t < tmax: nothing when no sample qualifies (tmax = 0), a positive term when x̂₀ crosses an
+    obstacle; the same x̂₀ and cost by hand give the same term; without the cost it refuses."""
+    from fsdbench.diffusion import training
+
     env = get_env("simple2d")
+    cost = TrajectoryCost(env, "train", 0.02)
     q_s, q_g = torch.tensor([[-0.9, -0.9]]).repeat(8, 1), torch.tensor([[0.9, 0.9]]).repeat(8, 1)
-    b0 = torch.zeros(8, SMALL["modes"], 2)  # the straight diagonal, which crosses simple2d's discs
-    losses = {}
-    for tmax in (0.0, 1.0):
-        m = _model(collision_loss=10.0, collision_loss_tmax=tmax).train()
-        with pytest.raises(UserError, match="train_cost"):
-            m.loss(b0, q_s, q_g, generator=torch.Generator().manual_seed(0))
-        m.train_cost = TrajectoryCost(env, "train", m.cfg.collision_loss_margin)
-        plain = _model()
-        plain.load_state_dict(m.state_dict())
-        with torch.no_grad():
-            losses[tmax] = [float(model.loss(b0, q_s, q_g, generator=torch.Generator().manual_seed(0)))
-                            for model in (m, plain)]
-    assert losses[0.0][0] == pytest.approx(losses[0.0][1], abs=1e-7)
-    assert losses[1.0][0] > losses[1.0][1] + 1e-3
+    batch = {"b0": torch.zeros(8, SMALL["modes"], 2), "q_s": q_s, "q_g": q_g}  # the diagonal: crosses discs
+    m = _model().train()
+    g = lambda: torch.Generator().manual_seed(0)  # noqa: E731
+    with torch.no_grad():
+        plain = float(training.step_loss(m, batch, g()))
+        for tmax in (0.0, 1.0):
+            cfg = training.TrainConfig(collision_weight=10.0, collision_tmax=tmax)
+            with_term = float(training.step_loss(m, batch, g(), cfg, cost))
+            if tmax == 0.0:
+                assert with_term == pytest.approx(plain, abs=1e-7)
+        assert with_term > plain + 1e-3
+        loss, est = m.loss(**batch, generator=g(), estimate=True)
+        by_hand = 10.0 * cost(est.positions(est.t < 1.0)).sum() / 8
+        assert with_term == pytest.approx(float(loss + by_hand), rel=1e-6)
+    with pytest.raises(UserError, match="training setting's cost"):
+        training.step_loss(m, batch, g(), training.TrainConfig(collision_weight=1.0))
+
+
+@pytest.mark.parametrize("method", ["mpd-cl", "mpd-spline-cl"])
+def test_mpd_variants_form_their_estimates_and_train_with_the_term(method, smoke_simple2d, monkeypatch):
+    """MPD and MPD-Spline form x̂₀ as their samplers do; their -cl planners train through the shared
+    loop with the collision term (weight 10), and plan."""
+    from fsdbench.diffusion.training import load_checkpoint
+    from fsdbench.planner import Problem
+
+    home, _ = smoke_simple2d
+    monkeypatch.setenv("FSDBENCH_HOME", str(home))
+    cls = get_planner_class(method)
+    assert cls.train_defaults == {"collision_weight": 10.0} and cls.table_block == "extension"
+    path = cls.train("simple2d", profile="smoke", steps=4, progress=False)
+    ck = load_checkpoint(path)
+    assert ck["train_config"]["collision_weight"] == 10.0 and ck["step"] == 4
+    from fsdbench.diffusion.training import load_model
+
+    model = load_model(ck).train()
+    env = get_env("simple2d")
+    from fsdbench.data import dataset as ds
+
+    data = ds.load(ds.find("simple2d", "smoke"))
+    if method == "mpd-cl":
+        x = torch.as_tensor(np.concatenate([data.at_resolution(64), np.zeros_like(data.at_resolution(64))], -1))
+        batch = {"x0": model.normalize(x[:6]).float()}
+    else:
+        from planners.mpd_spline.bspline import fit_learnable
+
+        learn, _ = fit_learnable(model.spline, data.at_resolution(64)[:6].astype(np.float64), data.start[:6],
+                                 data.goal[:6])
+        batch = {"cp0": model.norm_cp(torch.as_tensor(learn, dtype=torch.float32)),
+                 "ctx": model.context_input(torch.as_tensor(data.start[:6], dtype=torch.float32),
+                                            torch.as_tensor(data.goal[:6], dtype=torch.float32))}
+    loss, est = model.loss(**batch, generator=torch.Generator().manual_seed(0), estimate=True)
+    pos = est.positions(torch.ones(6, dtype=torch.bool))
+    assert pos.shape == (6, 64, 2) and torch.isfinite(pos).all() and ((est.t >= 0) & (est.t < 1)).all()
+    assert np.allclose(pos[:, 0].detach().numpy(), data.start[:6], atol=1e-5)
+    out = cls(env).plan(Problem(env, "train", data.start[0], data.goal[0]), 2, 64)
+    assert out.shape == (2, 64, 2)
 
 
 def test_rollout_inputs_replace_only_the_low_noise_samples():
@@ -649,11 +694,10 @@ def test_fsdmp_trains_the_papers_objective_everywhere_and_fsdmp_cl_adds_the_coll
     for default in (*recipes.SAMPLER.values(), *recipes.ROBOT_MODEL.values(), *recipes.AUGMENTATION.values(),
                     *recipes.GUIDANCE.values()):
         assert default.reason and f"## {default.decision}:" in entries, default
-    cls = fsdmp
-    # the training-time cost of the collision term comes with every new model whose loss has one
-    model = cls.new_model(get_env("simple2d"), cl.model_config("pointmass", "simple2d", "cpu"), 64)
-    assert model.train_cost is not None and model.train_cost.env.name == "simple2d"
-    assert cls.new_model(get_env("simple2d"), FSDConfig(), 64).train_cost is None
+    # the recipes' collision settings become the training loop's term; fsdmp has none
+    assert fsdmp.collision_settings(cl.model_config("pointmass", "simple2d", "cpu")) == {
+        "collision_weight": 10.0, "collision_margin": 0.02, "collision_tmax": 0.6}
+    assert fsdmp.collision_settings(FSDConfig()) == {}
     # dense2d's cpu dataset has twice the reference's contexts (fsdmp-cl's recipe trains on all of
     # them), with the same content key
     from fsdbench.config import DatasetConfig

@@ -87,14 +87,12 @@ class FSDConfig:
     # robot with frames (`robot` init argument); a fixed encoding (no gradient). Off = the paper's
     # plain [q_s; q_g; emb(t)]: no gain on warehouse (docs/decisions.md: fsdmp-cond-kinematics).
     cond_kinematics: bool = False
-    # collision term of the training loss: weight × the guidance cost (collision hinge with margin
-    # `collision_loss_margin`, a mean over waypoints) of the clean estimate x̂₀ on the training grid,
-    # for the samples whose t < `collision_loss_tmax` (at high noise x̂₀ is a blurred mean of routes
-    # and may rightly cross an obstacle). It teaches the network where the obstacles are directly,
-    # not only through the paths that avoid them. 0 = the paper's loss. Needs `model.train_cost`
-    # (set by the planner's training; not saved: sampling never uses it). Off by default so that
+    # The collision term of the training loss as the recipes declare it: the training loop computes
+    # it (TrainConfig.collision_weight / _margin / _tmax, which FSDMPPlanner.train sets from these
+    # three; `X0Estimate` carries x̂₀ on the training grid). It teaches the network where the
+    # obstacles are directly, not only through the paths that avoid them. 0 = the paper's loss:
     # FSD-MP stays the paper's method; `fsdmp-cl` trains with weight 10
-    # (docs/decisions.md: fsdmp-cl-weight).
+    # (docs/decisions.md: fsdmp-cl-weight). Kept in the init arguments for provenance.
     collision_loss: float = 0.0
     collision_loss_margin: float = 0.02
     collision_loss_tmax: float = 0.3
@@ -155,7 +153,6 @@ class FunctionSpaceDiffusion(nn.Module):
         kin_dim = self._init_kinematics(robot, dof) if self.cfg.cond_kinematics else 0
         n_spheres = self._init_clearance(obstacles) if self.cfg.clearance_scales else 0
         self.dof, self.train_N = dof, train_N
-        self.train_cost = None  # TrajectoryCost of the training setting, for `collision_loss`
         self._compiled_predict = None  # set by `compile_training`
         self._bf16_training = False  # set by `set_training_precision`
         self.prior = self.cfg.prior()
@@ -298,8 +295,9 @@ class FunctionSpaceDiffusion(nn.Module):
             x0 = (b_t - s1 * xi) / sa
         return x0, xi
 
-    def loss(self, b0, q_s, q_g, generator=None):
-        """Algorithm 1 on a batch of normalised clean coefficients b0 [B, K, C]."""
+    def loss(self, b0, q_s, q_g, generator=None, estimate: bool = False):
+        """Algorithm 1 on a batch of normalised clean coefficients b0 [B, K, C]; with `estimate`,
+        also the X0Estimate of the batch (the training loop's collision term)."""
         B = b0.shape[0]
         t = torch.rand(B, generator=generator)
         xi = self.prior.sample_xi_coeffs(b0.shape, generator=generator)
@@ -309,9 +307,11 @@ class FunctionSpaceDiffusion(nn.Module):
             b_t = self._rollout_inputs(b0, b_t, xi, a_k, t, q_s, q_g, generator)
         x0_hat, xi_hat = self._training_predict(b_t, t, q_s, q_g, self.train_N)
         loss = self._target_loss(b0, xi, a_k, x0_hat, xi_hat)
-        if self.cfg.collision_loss:
-            loss = loss + self._collision_loss(x0_hat, q_s, q_g, t)
-        return loss
+        if not estimate:
+            return loss
+        from fsdbench.diffusion.training import X0Estimate
+
+        return loss, X0Estimate(t, lambda m: self.to_trajectory(x0_hat[m], q_s[m], q_g[m], self.train_N))
 
     def compile_training(self) -> None:
         """Run the network evaluation of training steps through torch.compile (inductor): the same
@@ -363,13 +363,6 @@ class FunctionSpaceDiffusion(nn.Module):
         b_t = b_t.clone()
         b_t[low] = a_k[low].sqrt() * x0_prev + (1 - a_k[low]).sqrt() * xi[low]
         return b_t
-
-    def _collision_loss(self, x0_hat, q_s, q_g, t):
-        if self.train_cost is None:
-            raise UserError("collision_loss needs the training cost (model.train_cost); train through the planner")
-        low = t < self.cfg.collision_loss_tmax  # only these samples are costed (the Panda's needs kinematics)
-        cost = self.train_cost(self.to_trajectory(x0_hat[low], q_s[low], q_g[low], self.train_N))
-        return self.cfg.collision_loss * cost.sum() / len(t)
 
     def _target_loss(self, b0, xi, a_k, x0_hat, xi_hat):
         if self.cfg.target == "x0":

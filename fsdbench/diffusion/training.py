@@ -61,6 +61,14 @@ class TrainConfig:
     # also keep the checkpoint of every K-th step as step-<K>.pt beside last.pt (0: only last.pt),
     # so that a learning curve can pick the released model
     keep_every: int = 0
+    # collision term of the training loss, for any model whose `loss(..., estimate=True)` returns its
+    # clean estimate x̂₀ (`X0Estimate`): weight × the training setting's guidance cost (collision and
+    # workspace hinge with `collision_margin`, a mean over waypoints) of x̂₀, for the samples whose
+    # diffusion time t < `collision_tmax` (at high noise x̂₀ is a blurred mean of routes and may
+    # rightly cross an obstacle). 0 = the method's own objective (docs/decisions.md: fsdmp-cl-weight).
+    collision_weight: float = 0.0
+    collision_margin: float = 0.02
+    collision_tmax: float = 0.3
 
     @classmethod
     def for_profile(cls, profile: str, **overrides) -> TrainConfig:
@@ -75,6 +83,34 @@ class TrainConfig:
         }[profile]
         cfg = cls(profile=profile, **base)
         return apply_overrides(cfg, **overrides)
+
+
+@dataclass(frozen=True)
+class X0Estimate:
+    """A training step's clean estimates: each sample's diffusion time t ∈ [0, 1] (1 = pure noise)
+    and `positions(mask)`, the robot trajectories [n, N, dof] of x̂₀ for the masked samples (only
+    those are formed: the Panda's need kinematics)."""
+
+    t: torch.Tensor
+    positions: Callable[[torch.Tensor], torch.Tensor]
+
+
+def collision_term(estimate: X0Estimate, cost: Callable[[torch.Tensor], torch.Tensor], cfg: TrainConfig):
+    """`cfg.collision_weight` × the summed cost of the low-noise x̂₀, over the whole batch."""
+    low = estimate.t < cfg.collision_tmax
+    if not bool(low.any()):
+        return estimate.t.new_zeros(())
+    return cfg.collision_weight * cost(estimate.positions(low)).sum() / len(estimate.t)
+
+
+def step_loss(model, batch: dict, generator, cfg: TrainConfig | None = None, cost=None) -> torch.Tensor:
+    """One training batch's loss: the model's objective, plus the collision term where `cfg` has one."""
+    if cfg is None or not cfg.collision_weight:
+        return model.loss(**batch, generator=generator)
+    if cost is None:
+        raise UserError("the collision term needs the training setting's cost; train through the planner")
+    loss, estimate = model.loss(**batch, generator=generator, estimate=True)
+    return loss + collision_term(estimate, cost, cfg)
 
 
 def step_flops(model, batch: dict) -> int:
@@ -147,10 +183,12 @@ def prepare_model(model, cfg: TrainConfig) -> str:
     return precision
 
 
-def train_step(model, opt, ema: EMA, batch: dict, generator, grad_clip: float, step: int) -> torch.Tensor:
+def train_step(model, opt, ema: EMA, batch: dict, generator, grad_clip: float, step: int,
+               cfg: TrainConfig | None = None, cost=None) -> torch.Tensor:
     """One optimisation step (the loss, backward, clipping, AdamW, the EMA update); used by the
-    training loop and timed by `fsdbench bench`. `step` counts the steps done after this one."""
-    loss = model.loss(**batch, generator=generator)
+    training loop and timed by `fsdbench bench`. `step` counts the steps done after this one; `cfg`
+    and `cost`: the collision term (`step_loss`)."""
+    loss = step_loss(model, batch, generator, cfg, cost)
     opt.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip, foreach=True)
@@ -181,11 +219,16 @@ def validation_loss(model, data: dict, seed: int, batch_size: int = 256, repeats
 def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Path, meta: dict,
           console=None, progress: bool = True,
           eval_hook: Callable[[int, torch.nn.Module], dict] | None = None,
-          stop_at_step: int | None = None, time_budget: float | None = None) -> Path:
+          stop_at_step: int | None = None, time_budget: float | None = None,
+          collision_cost: Callable[[torch.Tensor], torch.Tensor] | None = None) -> Path:
     """Train (or resume) `model`; checkpoints go to run_dir/last.pt. Returns the checkpoint path.
 
     `stop_at_step` / `time_budget` (seconds of this call) end the call early with a checkpoint; the
-    schedule still refers to `cfg.steps`, so re-running the same command continues exactly."""
+    schedule still refers to `cfg.steps`, so re-running the same command continues exactly.
+    `collision_cost`: the training setting's cost of the collision term (`cfg.collision_weight`;
+    see `learned.collision_cost`). The validation loss is the model's own objective."""
+    if cfg.collision_weight and collision_cost is None:
+        raise UserError("the collision term needs the training setting's cost; train through the planner")
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = run_dir / "last.pt"
     log_path = run_dir / "log.jsonl"
@@ -284,7 +327,8 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
             idx = torch.randint(0, n, (cfg.batch_size,), generator=g)
             for group in opt.param_groups:
                 group["lr"] = lr_at(cfg, step)
-            loss = train_step(model, opt, ema, _batch(train_data, idx), g, cfg.grad_clip, step + 1)
+            loss = train_step(model, opt, ema, _batch(train_data, idx), g, cfg.grad_clip, step + 1, cfg,
+                              collision_cost)
             step += 1
             wall += time.perf_counter() - t0
             lv = float(loss)

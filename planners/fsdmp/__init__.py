@@ -18,6 +18,7 @@ from fsdbench.diffusion.function_space import FSDConfig
 from fsdbench.diffusion.guidance import GuideConfig
 from fsdbench.learned import (
     LearnedPlanner,
+    collision_cost,
     curve_hook,
     extra_data_tag,
     model_dir,
@@ -63,19 +64,22 @@ class FSDMPPlanner(LearnedPlanner):
 
     @staticmethod
     def new_model(env, cfg: FSDConfig, N: int, scale: list[float] | None = None):
-        """A freshly initialised FunctionSpaceDiffusion for `env` (training and `fsdbench bench`),
-        with the training setting's cost attached where its loss has a collision term."""
+        """A freshly initialised FunctionSpaceDiffusion for `env` (training and `fsdbench bench`)."""
         from fsdbench.diffusion.function_space import FunctionSpaceDiffusion
 
         model = FunctionSpaceDiffusion(env.robot.dof, asdict(cfg), env.robot.q_lower.tolist(),
                                        env.robot.q_upper.tolist(), scale, train_N=N,
                                        obstacles=training_obstacles(env) if cfg.clearance_scales else None,
                                        robot=env.robot_name if cfg.needs_robot else None)
-        if cfg.collision_loss:
-            from fsdbench.diffusion.guidance import TrajectoryCost
-
-            model.train_cost = TrajectoryCost(env, "train", cfg.collision_loss_margin)
         return model
+
+    @staticmethod
+    def collision_settings(cfg: FSDConfig) -> dict:
+        """The training loop's collision term as the model config declares it (TrainConfig fields)."""
+        if not cfg.collision_loss:
+            return {}
+        return {"collision_weight": cfg.collision_loss, "collision_margin": cfg.collision_loss_margin,
+                "collision_tmax": cfg.collision_loss_tmax}
 
     def guide_config(self) -> GuideConfig:
         env_default = recipes.GUIDANCE.get(self.env.name)
@@ -132,7 +136,7 @@ class FSDMPPlanner(LearnedPlanner):
         steps = recipe.steps if steps is None else steps
         contexts = recipe.contexts if contexts is None else contexts
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed,
-                                       **(train_overrides or {}))
+                                       **{**cls.collision_settings(cfg), **(train_overrides or {})})
         data = training_dataset(env_name, dataset_profile or profile, contexts, extra_data)
         tag = extra_data_tag(data, tag)
         x = torch.as_tensor(data.at_resolution(N))
@@ -172,7 +176,8 @@ class FSDMPPlanner(LearnedPlanner):
                           f"trajectories from {data.id}; {sum(p.numel() for p in model.parameters()):,} "
                           f"parameters; {tcfg.steps} steps -> {out_dir}")
         return train(model, train_data, val_data, tcfg, out_dir, meta, console=console, progress=progress,
-                     eval_hook=hook, stop_at_step=stop_at_step, time_budget=time_budget)
+                     eval_hook=hook, stop_at_step=stop_at_step, time_budget=time_budget,
+                     collision_cost=collision_cost(env, tcfg))
 
 
 def training_obstacles(env) -> dict:

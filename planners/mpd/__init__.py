@@ -36,6 +36,7 @@ from fsdbench.diffusion.normalize import from_unit, to_unit
 from fsdbench.errors import CorruptArtifact, UserError
 from fsdbench.learned import (
     LearnedPlanner,
+    collision_cost,
     load_model_file,
     model_dir,
     resolve_model_path,
@@ -148,16 +149,24 @@ class MPDDiffusion(nn.Module):
 
         return self.net(x, None, timestep_embedding(t.long(), self.emb_dim))
 
-    def loss(self, x0, generator=None):
+    def loss(self, x0, generator=None, estimate: bool = False):
         """MSE(ε̂, ε) over the interior rows; x0 [B, H, 2·dof] normalised (rows 0 and H−1 hold the
-        conditions and are inpainted in x_t)."""
+        conditions and are inpainted in x_t). With `estimate`, also the X0Estimate: x̂₀ as the
+        sampler forms it (clamped to the data range), endpoints the conditions, t = step / steps."""
         B = x0.shape[0]
         t = torch.randint(0, self.n_steps, (B,), generator=generator)
         noise = torch.randn(x0.shape, generator=generator)
         x_t = self.sqrt_ab[t][:, None, None] * x0 + self.sqrt_1mab[t][:, None, None] * noise
         x_t = self.apply_conditions(x_t, x0[:, 0], x0[:, -1])
         pred = self.eps(x_t, t)
-        return ((pred - noise)[:, 1:-1] ** 2).mean()
+        loss = ((pred - noise)[:, 1:-1] ** 2).mean()
+        if not estimate:
+            return loss
+        from fsdbench.diffusion.training import X0Estimate
+
+        x0_hat = (self.sqrt_recip_ab[t][:, None, None] * x_t - self.sqrt_recipm1_ab[t][:, None, None] * pred)
+        x0_hat = self.apply_conditions(x0_hat.clamp(-1.0, 1.0), x0[:, 0], x0[:, -1])
+        return loss, X0Estimate(t.float() / self.n_steps, lambda m: self.unnormalize(x0_hat[m])[..., :self.dof])
 
     # sampling ----------------------------------------------------------------------------------
     @torch.no_grad()
@@ -343,7 +352,7 @@ class MPDPlanner(LearnedPlanner):
                             f"and needs N divisible by {2 ** (unet_levels(N) - 1)}; nearest supported: "
                             f"{', '.join(map(str, _nearest_supported(N)))}")
         mults = tuple(model_overrides.pop("mults", mults))
-        tcfg = cls.train_config(profile, N, steps, eval_every, seed, train_overrides)
+        tcfg = cls.train_config(profile, N, steps, eval_every, seed, {**cls.train_defaults, **(train_overrides or {})})
         data = training_dataset(env_name, dataset_profile or profile, contexts)
         # positions by the dataset's cubic interpolant; velocities (a function of time) resampled the same way
         pos = data.at_resolution(N)
@@ -364,7 +373,14 @@ class MPDPlanner(LearnedPlanner):
                           f"{sum(p.numel() for p in model.parameters()):,} parameters; {tcfg.steps} steps, "
                           f"batch {tcfg.batch_size} -> {out_dir}")
         return train(model, train_data, val_data, tcfg, out_dir, meta, console=console, progress=progress,
-                     eval_hook=hook)
+                     eval_hook=hook, collision_cost=collision_cost(env, tcfg))
+
+
+class MPDCLPlanner(MPDPlanner):
+    name = "mpd-cl"
+    description = "Extension: MPD trained with the collision hinge on x̂₀ added to its loss (as fsdmp-cl)"
+    table_block = "extension"
+    train_defaults = {"collision_weight": 10.0}
 
 
 class MPDRetrainPlanner(MPDPlanner):

@@ -35,6 +35,7 @@ from torch import nn
 from fsdbench.diffusion.normalize import from_unit, to_unit
 from fsdbench.learned import (
     LearnedPlanner,
+    collision_cost,
     curve_hook,
     model_dir,
     split_train_val,
@@ -43,6 +44,8 @@ from fsdbench.learned import (
 )
 from fsdbench.planner import Problem
 from planners.mpd_spline.bspline import BSpline, fit_learnable, full_control_points, learnable_count
+
+ESTIMATE_N = 64  # waypoints of x̂₀'s trajectory in the training loop's collision term (the datasets')
 
 DEGREE = 5
 N_DIFFUSION = 100
@@ -125,13 +128,25 @@ class MPDSplineDiffusion(nn.Module):
         cond = torch.cat([timestep_embedding(t.long(), self.emb_dim), ctx_emb], dim=-1)
         return self.net(x, None, cond)
 
-    def loss(self, cp0, ctx, generator=None):
+    def loss(self, cp0, ctx, generator=None, estimate: bool = False):
+        """MSE(ε̂, ε) on normalised learnable control points; with `estimate`, also the X0Estimate:
+        the trajectory of x̂₀'s control points at the training grid of 64 waypoints, t = step / steps."""
         B = cp0.shape[0]
         t = torch.randint(0, self.n_steps, (B,), generator=generator)
         noise = torch.randn(cp0.shape, generator=generator)
         ab = self.alpha_bar[t][:, None, None]
         x_t = ab.sqrt() * cp0 + (1 - ab).sqrt() * noise
-        return ((self.eps(x_t, t, self.context(ctx)) - noise) ** 2).mean()
+        pred = self.eps(x_t, t, self.context(ctx))
+        loss = ((pred - noise) ** 2).mean()
+        if not estimate:
+            return loss
+        from fsdbench.diffusion.training import X0Estimate
+
+        x0_hat = (x_t - (1 - ab).sqrt() * pred) / ab.sqrt()
+        q_s = from_unit(ctx[:, :self.dof], self.q_lo, self.q_hi, False)
+        q_g = from_unit(ctx[:, self.dof:], self.q_lo, self.q_hi, False)
+        return loss, X0Estimate(t.float() / self.n_steps,
+                                lambda m: self.to_trajectory(x0_hat[m], q_s[m], q_g[m], ESTIMATE_N))
 
     # trajectories ------------------------------------------------------------------------------
     def control_points(self, x, q_s, q_g, clip: bool = True):
@@ -290,7 +305,7 @@ class MPDSplinePlanner(LearnedPlanner):
         arch = {**cls.architecture(env), **model_overrides}
         # the profile's budget (cpu: 20,000 steps) unless --steps (docs/decisions.md: mpd-spline-cpu)
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed,
-                                       **(train_overrides or {}))
+                                       **{**cls.train_defaults, **(train_overrides or {})})
         data = training_dataset(env_name, dataset_profile or profile, contexts)
         trajs = data.at_resolution(int(N)).astype(np.float64)  # N = 64: the stored trajectories
         model = MPDSplineDiffusion(env.robot.dof, n_learn, **arch)
@@ -313,4 +328,10 @@ class MPDSplinePlanner(LearnedPlanner):
                           f"trajectories; {len(train_data['cp0'])} train / {len(val_data['cp0'])} val; "
                           f"{sum(p.numel() for p in model.parameters()):,} parameters; {tcfg.steps} steps -> {out_dir}")
         return train(model, train_data, val_data, tcfg, out_dir, meta, console=console, progress=progress,
-                     eval_hook=hook)
+                     eval_hook=hook, collision_cost=collision_cost(env, tcfg))
+
+
+class MPDSplineCLPlanner(MPDSplinePlanner):
+    name = "mpd-spline-cl"
+    description = "Extension: MPD-Spline trained with the collision hinge on x̂₀ added to its loss (as fsdmp-cl)"
+    train_defaults = {"collision_weight": 10.0}
