@@ -227,6 +227,9 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
             raise UserError(f"no dataset at {root}; run `fsdbench dataset --env {name} --profile {profile}`")
         data = ds_mod.load(root)
         st = data.stats()
+        if stats:
+            st["shape"] = data.shape_stats()
+            st.update(_straight_line_queries(name))
         if stats or not (plot or export):
             _print_stats(console, name, root, st)
         if plot:
@@ -288,6 +291,21 @@ def distill(env: str = typer.Option(..., "--env"),
                   f"`fsdbench train fsdmp --env {env} --extra-data {root.name}`")
 
 
+def _straight_line_queries(env_name: str, count: int = 50) -> dict:
+    """The share of the first `count` validation reference queries whose straight line is valid."""
+    import numpy as np
+
+    from fsdbench.evaluation import queries
+    from fsdbench.geometry.validity import ValidityChecker
+    from fsdbench.registry import get_env
+
+    env = get_env(env_name)
+    _, starts, goals = queries.select(env, "train", count, kind="val")
+    lines = np.linspace(starts, goals, 64, axis=1)
+    return {"queries_straight_line_valid": float(ValidityChecker(env, "train").check(lines).valid.mean()),
+            "queries_counted": count}
+
+
 def _print_stats(console, name, root, st):
     from rich.table import Table
 
@@ -302,6 +320,16 @@ def _print_stats(console, name, root, st):
     for k, v in st["timings_total_s"].items():
         t.add_row(f"time {k} (sum over contexts)", f"{v:.1f} s")
     t.add_row("size on disk", f"{st['bytes_on_disk'] / 1e6:.2f} MB")
+    shape = st.get("shape", {})
+    if shape:
+        t.add_row("path length / straight distance (median)", f"{shape['length_ratio']:.2f}")
+        t.add_row("∫‖d²q/dτ²‖² dτ (median)", f"{shape['accel_energy']:.3g}")
+        t.add_row("largest joint excursion beyond start-goal (median)", f"{shape['excursion']:.3f}")
+        t.add_row("spread of a context's paths, RMS (median)", f"{shape['context_spread']:.3f}")
+        t.add_row("contexts a straight line solves", f"{shape['straight_line_valid']:.1%}")
+    if "queries_straight_line_valid" in st:
+        t.add_row(f"validation queries a straight line solves (first {st['queries_counted']}, train setting)",
+                  f"{st['queries_straight_line_valid']:.1%}")
     console.print(t)
 
 

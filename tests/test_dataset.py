@@ -1,5 +1,7 @@
 """Expert datasets: validity of stored trajectories, resume, corruption, sharding, resampling."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -28,6 +30,13 @@ def test_smoke_simple2d(smoke_simple2d):
     data = _check_dataset("simple2d", root)
     st = data.stats()
     assert st["generated"] == 36 and st["kept"] == len(data.trajs)
+    shape = data.shape_stats()
+    assert shape["length_ratio"] >= 1.0 and shape["accel_energy"] > 0 and shape["excursion"] >= 0
+    assert shape["context_spread"] >= 0 and 0.0 <= shape["straight_line_valid"] <= 1.0
+    # a straight path: ratio 1, no acceleration, no excursion
+    line = replace(data, trajs=np.linspace(data.start, data.goal, 64, axis=1).astype(np.float32))
+    flat = line.shape_stats()
+    assert flat["length_ratio"] == pytest.approx(1.0) and flat["accel_energy"] < 1e-6 and flat["excursion"] < 1e-6
 
 
 def test_smoke_spheres3d(workdir):

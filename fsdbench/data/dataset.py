@@ -379,6 +379,42 @@ class Dataset:
             "bytes_on_disk": sum(p.stat().st_size for p in (self.root / "contexts").glob("*.npz")),
         }
 
+    def shape_stats(self) -> dict:
+        """How hard the paths are to learn, in numbers comparable across robots (medians over paths
+        or contexts; τ ∈ [0, 1] along each path):
+        - `length_ratio`: path length over the straight start-goal distance;
+        - `accel_energy`: ∫ ‖d²q/dτ²‖² dτ (finite differences on the stored waypoints);
+        - `excursion`: the largest joint's travel beyond the start-goal interval, max_j (range_j −
+          |q_goal,j − q_start,j|), in the robot's units;
+        - `context_spread`: per context, the mean RMS distance between its paths (how many routes);
+        - `straight_line_valid`: the share of contexts whose straight start-goal line the exact
+          checker accepts (train setting)."""
+        from fsdbench.geometry.validity import ValidityChecker
+        from fsdbench.registry import get_env
+
+        x = self.trajs.astype(np.float64)
+        if not len(x):
+            return {}
+        n = x.shape[1]
+        length = np.linalg.norm(np.diff(x, axis=1), axis=-1).sum(axis=1)
+        straight = np.linalg.norm(x[:, -1] - x[:, 0], axis=-1)
+        acc = (x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]) * (n - 1) ** 2
+        energy = (acc ** 2).sum(axis=-1).sum(axis=1) / (n - 1)
+        excursion = (x.max(axis=1) - x.min(axis=1) - np.abs(x[:, -1] - x[:, 0])).max(axis=-1)
+        spreads, firsts = [], []
+        for c in np.unique(self.context):
+            paths = x[self.context == c]
+            firsts.append(int(np.flatnonzero(self.context == c)[0]))
+            if len(paths) > 1:
+                d = np.sqrt(((paths[:, None] - paths[None]) ** 2).sum(-1).mean(-1))
+                spreads.append(d[np.triu_indices(len(paths), 1)].mean())
+        lines = np.linspace(self.start[firsts], self.goal[firsts], 64, axis=1)
+        checker = ValidityChecker(get_env(self.env_name), "train")
+        return {"length_ratio": float(np.median(length / np.maximum(straight, 1e-9))),
+                "accel_energy": float(np.median(energy)), "excursion": float(np.median(excursion)),
+                "context_spread": float(np.median(spreads)) if spreads else float("nan"),
+                "straight_line_valid": float(checker.check(lines).valid.mean())}
+
 
 def load(root: Path) -> Dataset:
     """Merge every context file present (all shards). Corrupt files raise CorruptArtifact."""
