@@ -469,6 +469,7 @@ def test_bench_keeps_the_sections_it_does_not_measure(tmp_path, monkeypatch):
     assert parts["training"] == ["## Training step (batch 128)", "", "training rows", ""]
     (tmp_path / "perf.md").write_text(text)
     monkeypatch.setattr(bench, "dataset_section", lambda: ["## Dataset throughput", "", "new dataset rows", ""])
+    monkeypatch.setattr(bench, "gemm_peak_gflops", lambda **kw: 1.0)  # the header's figure, not under test
     bench.run(tmp_path, [], only=("dataset",))
     out = (tmp_path / "perf.md").read_text()
     assert "training rows" in out and "planning rows" in out and "old checker" in out

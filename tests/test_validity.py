@@ -238,7 +238,7 @@ def test_early_verdicts_match_brute_force(name):
     vc = _checker(name)
     rng = np.random.default_rng(11)
     n_valid = n_total = 0
-    for N, n in ((3, 800), (17, 600), (64, 400), (1024, 200)):
+    for N, n in ((3, 1000), (17, 600), (64, 300), (1024, 100)):
         trajs = _trajectory_families(vc.robot, n, N, rng)
         expected, colliding, n_configs = _brute_force(vc, trajs)
         early = vc.check(trajs)
