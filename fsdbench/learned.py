@@ -33,6 +33,12 @@ class LearnedPlanner(Planner):
     model_tag: str = ""
     #: TrainConfig overrides of the planner's training (a `-cl` variant: the collision term)
     train_defaults: dict = {}
+
+    @classmethod
+    def train_settings(cls, env_name: str, profile: str = "cpu") -> dict:
+        """The TrainConfig overrides the planner trains with in `env_name` at `profile` (`fsdbench
+        bench` times its training step with them)."""
+        return dict(cls.train_defaults)
     #: whether `<name>@<tag>` selects a probe model (models/<name>/<env>-<tag>, from `train --set`)
     takes_model_tag = True
     #: whether the planner keeps one checkpoint per trajectory resolution N (mpd-retrain) rather

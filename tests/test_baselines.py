@@ -240,7 +240,7 @@ def test_gpmp_planner(N):
     _check(out, 2, N, env)
 
 
-@pytest.mark.parametrize("method", ["fsdmp", "fsdmp-cl", "mpd", "mpd-spline"])
+@pytest.mark.parametrize("method", ["fsdmp", "fsdmp-cl", "mpd", "mpd-spline", "mpd-spline-cl"])
 def test_bench_training_step_runs_for_each_learned_planner(method):
     """`fsdbench bench` times one optimiser step of every learned planner's freshly built model."""
     from fsdbench.evaluation.bench import training_step

@@ -113,13 +113,14 @@ def step_loss(model, batch: dict, generator, cfg: TrainConfig | None = None, cos
     return loss + collision_term(estimate, cost, cfg)
 
 
-def step_flops(model, batch: dict) -> int:
+def step_flops(model, batch: dict, cfg: TrainConfig | None = None, cost=None) -> int:
     """FLOPs of one training step's forward and backward pass on `batch` (torch's FlopCounterMode:
-    matrix products and convolutions), counted eager: compiled kernels hide their ops."""
+    matrix products and convolutions), counted eager: compiled kernels hide their ops; with the
+    collision term where `cfg` has one (`step_loss`)."""
     from torch.utils.flop_counter import FlopCounterMode
 
     with FlopCounterMode(display=False) as fc:
-        model.loss(**batch, generator=torch.Generator().manual_seed(0)).backward()
+        step_loss(model, batch, torch.Generator().manual_seed(0), cfg, cost).backward()
     model.zero_grad(set_to_none=True)
     return int(fc.get_total_flops())
 
@@ -239,7 +240,8 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
     # the compute of one step, counted on the eager model before any compile (a checkpoint keeps it,
     # so a resumed run reports the same budget)
     flops_per_step = (old or {}).get("flops_per_step") or step_flops(
-        model, _batch(train_data, torch.randint(0, n, (cfg.batch_size,), generator=torch.Generator().manual_seed(0))))
+        model, _batch(train_data, torch.randint(0, n, (cfg.batch_size,), generator=torch.Generator().manual_seed(0))),
+        cfg, collision_cost)
     if cfg.budget_tflop is not None:
         cfg = replace(cfg, steps=steps_for_budget(cfg.budget_tflop, flops_per_step))
         if console:

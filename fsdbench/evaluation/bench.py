@@ -191,17 +191,21 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
     if not hasattr(cls, "bench_model"):
         raise UserError(f"{method} has no benchmark model")
     model, batch_data = cls.bench_model(env, batch, N, **({"profile": profile} if profile else {}))
-    cfg = TrainConfig(compile=compile, precision=precision)
+    # the planner's own training loss: its collision term included (fsdmp-cl, mpd-cl, ...)
+    cfg = TrainConfig(compile=compile, precision=precision, **cls.train_settings(env_name, profile or "cpu"))
+    from fsdbench.learned import collision_cost
+
+    cost = collision_cost(env, cfg)
     opt = make_optimizer(model, cfg)
     ema = EMA(model, cfg.ema_decay, warmup=0)
     g = torch.Generator().manual_seed(0)
 
     def step():
-        train_step(model, opt, ema, batch_data, g, cfg.grad_clip, step=1)
+        train_step(model, opt, ema, batch_data, g, cfg.grad_clip, 1, cfg, cost)
 
     from fsdbench.diffusion.training import step_flops
 
-    flops = step_flops(model, batch_data)
+    flops = step_flops(model, batch_data, cfg, cost)
     # as the training loop runs it (torch.compile, whose compile is a warm-up; the precision)
     used = prepare_model(model, cfg)
     t = _median_time(step, repeats, warmup=3)

@@ -73,6 +73,12 @@ class FSDMPPlanner(LearnedPlanner):
                                        robot=env.robot_name if cfg.needs_robot else None)
         return model
 
+    @classmethod
+    def train_settings(cls, env_name: str, profile: str = "cpu") -> dict:
+        from fsdbench.registry import get_env
+
+        return cls.collision_settings(cls.model_config(get_env(env_name).robot_name, env_name, profile))
+
     @staticmethod
     def collision_settings(cfg: FSDConfig) -> dict:
         """The training loop's collision term as the model config declares it (TrainConfig fields)."""
