@@ -150,10 +150,9 @@ class ValidityChecker:
         unsure = (lower < band) & (margin[:, None] >= -band)
         if unsure.any():
             sel = unsure.nonzero(as_tuple=True)
-            exact = torch.full_like(upper, float("inf"))
-            exact[sel] = clearance(pts[sel], g.obst) - r[sel[1]]
-            settled = unsure.any(dim=-1)
-            margin = torch.where(settled, exact.amin(dim=-1), margin)
+            exact = torch.full_like(margin, float("inf")).scatter_reduce_(
+                0, sel[0], clearance(pts[sel], g.obst) - r[sel[1]], "amin")
+            margin = torch.where(unsure.any(dim=-1), exact, margin)
         return margin
 
     def _flags(self, q, band: float, all_classes: bool = True):
@@ -177,12 +176,14 @@ class ValidityChecker:
         elif self._self_band is not None:
             # configurations certainly clear beyond the band need no pairs; the rest get all 201
             se_m = torch.full((len(q),), float("inf"), dtype=q.dtype)
-            near = ~self.robot.self_far(c, self._self_band) if band > 0 else torch.ones(len(q), dtype=torch.bool)
-            if not all_classes:
-                near &= ~obstacle
-            if near.any():
-                sel = near.nonzero(as_tuple=True)[0]
-                se_m[sel] = self.robot.self_margin(c[sel], q.dtype)
+            # all_classes=False: only where no obstacle collides (the culling test included)
+            todo = torch.arange(len(q)) if all_classes else (~obstacle).nonzero(as_tuple=True)[0]
+            ct = c if all_classes else c[todo]
+            if band > 0 and len(todo):
+                near = ~self.robot.self_far(ct, self._self_band)
+                todo, ct = todo[near], ct[near]
+            if len(todo):
+                se_m[todo] = self.robot.self_margin(ct, q.dtype)
             selfc = se_m < 0
             borderline |= se_m.abs() < self._self_band
         else:
