@@ -436,13 +436,17 @@ class ChainKinematics:
             frame = nxt[0]
         offsets = {f: [off for g, off in spheres if g == f] for f in range(len(frames))}
         self.n_spheres = len(spheres)
-        self.steps = []  # (joint index or -1, constant block [3, C] float64, sphere columns of the previous frame)
+        # per step: (joint index or -1, (rotation kind, sign), constant block [3, C] float64, sphere
+        # columns of the previous frame at the block's end)
+        self.steps = []
+        statics = []  # each frame's link offset @ joint offset [4, 4]
         pending = None  # sphere offsets [3, k] of the frame just composed, emitted by the next GEMM
         for fr in path:
             static = torch.eye(4, dtype=torch.float64)
             for t in (fr.link.offset, fr.joint.offset):
                 if t is not None:
                     static = static @ t.get_matrix()[0].to(torch.float64)
+            statics.append(static)
             rs, ps = static[:3, :3], static[:3, 3:]
             if fr.joint.joint_type == "revolute":
                 a = fr.joint.axis.to(torch.float64)
@@ -470,13 +474,8 @@ class ChainKinematics:
         # A ball holding every sphere centre at any q: up to the first moving joint the frames are
         # fixed; after it, each translation and sphere offset adds at most its length.
         first = next(i for i, (j, _, _, _) in enumerate(self.steps) if j >= 0)
-        fixed = torch.eye(4, dtype=torch.float64)
-        for fr in path[:first + 1]:
-            for t in (fr.link.offset, fr.joint.offset):
-                if t is not None:
-                    fixed = fixed @ t.get_matrix()[0].to(torch.float64)
-        reach = sum(float(block[:, 3 if kind[0] != "axis" else 9].norm())
-                    for _, kind, block, _ in self.steps[first + 1:])
+        fixed = torch.linalg.multi_dot(statics[:first + 1]) if first else statics[0]
+        reach = sum(float(m[:3, 3].norm()) for m in statics[first + 1:])
         longest = max(float(torch.tensor(off, dtype=torch.float64).norm()) for _, off in spheres)
         self.reach_centre, self.reach_radius = fixed[:3, 3].numpy(), reach + longest
 
