@@ -16,6 +16,12 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                   help="Benchmark for Function-Space Diffusion for Motion Planning (FSD-MP) and baselines.")
 
 WorkdirOpt = typer.Option(None, "--workdir", help="Artifacts home (default: $FSDBENCH_HOME or ./runs)")
+ExecutorOpt = typer.Option("local", "--executor", help="local | ray: where the units run (ray: one task per "
+                           "unit; pip install 'fsdbench[ray]')")
+RayAddressOpt = typer.Option(None, "--ray-address", help="an existing Ray cluster (default: a local Ray "
+                             "instance started here)")
+DeviceOpt = typer.Option("auto", "--device", help="compute device of the learned stages: auto | cpu | cuda[:i] | mps "
+                         "(auto: CUDA, then MPS, then the CPU)")
 QuerySetOpt = typer.Option("reference", "--query-set",
                            help="reference: the queries whose endpoints clear the reference's inference cutoff "
                                 "(0.05 beyond the radius) | dataset: every query of the stream")
@@ -32,6 +38,22 @@ def _console():
 def _set_workdir(workdir: Path | None) -> None:
     if workdir is not None:
         os.environ["FSDBENCH_HOME"] = str(workdir)
+
+
+def _executor(name: str, address: str | None):
+    from fsdbench.device import current
+    from fsdbench.executors import make_executor
+
+    return make_executor(name, address, num_gpus=1 if current().type == "cuda" else 0)
+
+
+def _use_device(spec: str) -> None:
+    """Make `--device` the process's device before any environment or model is built; say which."""
+    from fsdbench import device
+    from fsdbench.runtime import torch_setup
+
+    torch_setup()
+    device.use(spec, console=_console())
 
 
 def probe_name(name: str) -> str:
@@ -208,6 +230,7 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
             stats: bool = typer.Option(False, "--stats", help="print statistics of the existing dataset"),
             plot: Path = typer.Option(None, "--plot", help="draw the trajectories to this PNG"),
             export: Path = typer.Option(None, "--export", help="write one portable .npz"),
+            executor: str = ExecutorOpt, ray_address: str = RayAddressOpt,
             workdir: Path = WorkdirOpt):
     """Build (or resume) the expert dataset: RRTConnect paths refined by GPMP, validity-filtered."""
     _set_workdir(workdir)
@@ -215,6 +238,7 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
     from fsdbench.registry import parse_env_list
 
     console = _console()
+    run_on = None if (stats or plot or export) else _executor(executor, ray_address)
     for name in parse_env_list(env):
         from fsdbench.registry import get_env
 
@@ -222,7 +246,7 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
                                            clearance=clearance, gpmp_clearance=gpmp_clearance)
         root = ds_mod.dataset_dir(name, cfg)
         if not (stats or plot or export):
-            ds_mod.build(name, cfg, workers=workers, shard=shard, console=console)
+            ds_mod.build(name, cfg, workers=workers, shard=shard, console=console, executor=run_on)
         if not (root / "dataset.json").exists():
             raise UserError(f"no dataset at {root}; run `fsdbench dataset --env {name} --profile {profile}`")
         data = ds_mod.load(root)
@@ -360,9 +384,10 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
                                          help="a distilled dataset (`fsdbench distill`; a directory, or its "
                                               "name under <workdir>/distilled/) trained on after the expert "
                                               "data; the model goes to models/<method>/<env>-distilled-<key>-<P>pairs"),
-          workdir: Path = WorkdirOpt):
+          device: str = DeviceOpt, workdir: Path = WorkdirOpt):
     """Train a learned planner; re-running the same command resumes from the last checkpoint."""
     _set_workdir(workdir)
+    _use_device(device)
     import inspect
 
     from fsdbench.config import check_profile
@@ -478,9 +503,10 @@ def plan(method: str = typer.Option(..., "--method", help="a planner, or planner
          sampling_steps: int = typer.Option(None, "--sampling-steps",
                                             help="denoising steps of fsdmp (and its variants) or mpd-spline (default: theirs)"),
          out: Path = typer.Option(None, "--out", help="write the samples [samples, N, dof] to this .npy"),
-         workdir: Path = WorkdirOpt):
+         device: str = DeviceOpt, workdir: Path = WorkdirOpt):
     """Plan one query; print the valid count (validity checker) and the planning time."""
     _set_workdir(workdir)
+    _use_device(device)
     import time
 
     import numpy as np
@@ -533,10 +559,11 @@ def plan(method: str = typer.Option(..., "--method", help="a planner, or planner
 def diagnose(method: str = typer.Argument("fsdmp", help="fsdmp or one of its variants (planner@tag: a probe model)"),
              env: str = typer.Option(..., "--env"),
              paths: int = typer.Option(400, "--paths", help="training paths to start from"),
-             seed: int = typer.Option(0, "--seed"), workdir: Path = WorkdirOpt):
+             seed: int = typer.Option(0, "--seed"), device: str = DeviceOpt, workdir: Path = WorkdirOpt):
     """Where a trained FSD-MP model loses validity: the chain begun from noised training paths at
     each step, and the error of one x̂₀ estimate against that of its noisy input, per t."""
     _set_workdir(workdir)
+    _use_device(device)
     from rich.table import Table
 
     from fsdbench.evaluation import diagnostics
@@ -617,9 +644,11 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
              stream: str = typer.Option("eval", "--stream",
                                         help="eval: the tables' queries | val: the validation queries, for "
                                              "tuning (never tune on eval)"),
-             workdir: Path = WorkdirOpt):
+             executor: str = ExecutorOpt, ray_address: str = RayAddressOpt,
+             device: str = DeviceOpt, workdir: Path = WorkdirOpt):
     """Evaluate planners on the first --queries queries of the query set; finished rows are skipped."""
     _set_workdir(workdir)
+    _use_device(device)
     from fsdbench.config import check_profile
     from fsdbench.data.dataset import parse_shard
     from fsdbench.evaluation.runner import EvalSpec, parse_methods, run
@@ -648,7 +677,7 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
 
         store = wd() / "store-val"
     st = _store(store)
-    out = run(spec, st, console=console)
+    out = run(spec, st, console=console, executor=_executor(executor, ray_address))
     if stream == "eval":  # `table` reads eval-stream stores; a val store is compared with `paired --store`
         record_last_store(st.root)
     for note in out["notes"]:
@@ -776,9 +805,11 @@ def reproduce(profile: str = typer.Option("cpu", "--profile", help="smoke | cpu 
               from_shipped: bool = typer.Option(False, "--from-shipped/--retrain",
                                                 help="evaluate the shipped models (results/models/), no datasets "
                                                      "or training; --retrain (default) builds and trains first"),
-              workdir: Path = WorkdirOpt):
+              yes: bool = typer.Option(False, "--yes", help="run the paper profile on a CPU after its estimate"),
+              device: str = DeviceOpt, workdir: Path = WorkdirOpt):
     """Run every stage (datasets, trainings, evaluations, tables, figures); finished stages are skipped."""
     _set_workdir(workdir)
+    _use_device(device)
     from fsdbench import reproduce as rep
     from fsdbench.registry import parse_env_list
     from fsdbench.runtime import workdir as wd
@@ -786,7 +817,7 @@ def reproduce(profile: str = typer.Option("cpu", "--profile", help="smoke | cpu 
     envs_ = parse_env_list(env)
     out = out or (wd() / "results-smoke" if profile == "smoke" else Path("results"))
     rep.run(profile, envs_, out, _console(), methods=methods.split(",") if methods else None, workers=workers,
-            from_shipped=from_shipped)
+            from_shipped=from_shipped, yes=yes)
 
 
 @app.command()
@@ -860,9 +891,10 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
 def bench(methods: str = typer.Option("all", "--methods"), out: Path = typer.Option(Path("results"), "--out"),
           env: str = typer.Option("simple2d", "--env", help="point-mass environment for planning times"),
           only: str = typer.Option("all", "--only", help="all | sections among checker,training,planning,dataset"),
-          workdir: Path = WorkdirOpt):
+          device: str = DeviceOpt, workdir: Path = WorkdirOpt):
     """Speed: checker throughput, training step time and GFLOP/s, planning time vs N -> results/perf.md."""
     _set_workdir(workdir)
+    _use_device(device)
     from fsdbench.evaluation import bench as bench_mod
     from fsdbench.registry import planner_names
 

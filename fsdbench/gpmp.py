@@ -376,7 +376,7 @@ class Residuals:
         res[:, sl] = below.clamp(min=0) + above.clamp(min=0)
         if jacobian:
             jac[:, sl] = torch.diag_embed(-(below > 0).to(self.dtype) + (above > 0).to(self.dtype))
-        return res.numpy(), (jac_full.numpy() if jacobian else None)
+        return res.cpu().numpy(), (jac_full.cpu().numpy() if jacobian else None)
 
 
 _RESIDUALS: dict = {}

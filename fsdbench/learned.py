@@ -55,6 +55,14 @@ class LearnedPlanner(Planner):
         self._ckpt = None
 
     @classmethod
+    def training_steps(cls, env_name: str, profile: str, N: int = 64) -> int:
+        """The steps `train` runs in `env_name` at `profile` without --steps (the paper profile: the
+        reference's budget where the planner has one)."""
+        from fsdbench.diffusion.training import TrainConfig
+
+        return TrainConfig.for_profile(profile).steps
+
+    @classmethod
     def tag_for(cls, options: dict) -> str:
         return options.get("model_tag") or cls.model_tag
 
@@ -82,6 +90,19 @@ class LearnedPlanner(Planner):
         self.load()
         where = "shipped" if self._ckpt.get("origin") == "shipped" else "work directory"
         return f"{self.name} {self.env.name}: {where} model {self.checkpoint_path} (sha256 {self._ckpt['sha256'][:12]})"
+
+    def sample(self, problem, n_samples: int, N: int, guide: bool = False):
+        """[n_samples, N, dof] samples of the planner's sampler, a tensor on the current device
+        (`fsdbench.device`); `plan` returns them as float64 with the query's exact endpoints."""
+        raise NotImplementedError
+
+    def plan(self, problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
+        from fsdbench.device import to_numpy
+
+        self.check_N(N)
+        out = to_numpy(self.sample(problem, n_samples, N, guide).double())
+        out[:, 0], out[:, -1] = problem.q_start, problem.q_goal  # float32 -> float64 round-off only
+        return out
 
     def sampling_inputs(self, problem, n_samples: int):
         """(generator seeded by the `seed` option, q_s [n, dof], q_g [n, dof]) for a batched sampler."""
@@ -151,11 +172,12 @@ def load_model_file(planner, path: Path, command: str, what: str = ""):
     UserError naming `command` when there is neither, CorruptArtifact when the file or its model
     cannot be read."""
     from fsdbench import shipped
+    from fsdbench.device import current
     from fsdbench.diffusion.checkpoint import load_checkpoint
     from fsdbench.diffusion.training import load_model
     from fsdbench.runtime import torch_setup
 
-    torch_setup()
+    torch = torch_setup()
     path = Path(path)
     if path.is_dir() or path.is_relative_to(shipped.root()):  # a shipped model (or its missing directory)
         ck = shipped.load(path)
@@ -168,7 +190,9 @@ def load_model_file(planner, path: Path, command: str, what: str = ""):
     if ck.get("env") != planner.env.name:
         raise UserError(f"model {path} was trained on '{ck.get('env')}', not '{planner.env.name}'")
     try:
-        model = load_model(ck)
+        with torch.device("cpu"):  # rebuilt and filled on the CPU, then moved to the current device
+            model = load_model(ck)
+        model = model.to(current())
     except (KeyError, RuntimeError, TypeError, ValueError, AttributeError, ImportError) as exc:
         raise CorruptArtifact(f"model {path} cannot rebuild its model: {exc}") from None
     return model, ck

@@ -31,9 +31,11 @@ PROFILES = {
 
 
 def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | None = None,
-        workers: int = 1, from_shipped: bool = False) -> None:
+        workers: int = 1, from_shipped: bool = False, yes: bool = False) -> None:
     """Every stage; `from_shipped`: no datasets or training, every learned planner evaluated with
-    its shipped model (results/models/), after an estimate of the evaluation's wall time."""
+    its shipped model (results/models/), after an estimate of the evaluation's wall time. The paper
+    profile first shows its training time on the current device (`training_estimate`); on a CPU
+    it runs only with `yes`."""
     import os
 
     from fsdbench.evaluation.runner import parse_methods
@@ -52,6 +54,14 @@ def run(profile: str, envs: list[str], out: Path, console, methods: list[str] | 
     record_last_store(store.root, profile)
     if from_shipped:
         console.print(estimate_text(profile, envs, table_methods))
+    elif profile == "paper":
+        from fsdbench.device import current
+
+        text, hours = training_estimate(profile, envs, [*table_methods, *_ablation_methods(envs, available)])
+        console.print(text)
+        if current().type == "cpu" and not yes:
+            raise UserError(f"the paper profile's training takes about {hours:,.0f} h on this CPU (estimate "
+                            f"above); run it on an accelerator (--device), or add --yes to run it here")
     stages: list[dict] = []
 
     def stage(name: str, fn, command: str):
@@ -78,10 +88,9 @@ def _run_env(env_name, stage, profile, prof, table_methods, available, store, wo
     """One environment's stages: dataset and training (unless from shipped models), evaluations."""
     from fsdbench.evaluation.runner import EvalSpec
     from fsdbench.evaluation.runner import run as run_eval
-    from fsdbench.evaluation.tables import ABL_ENVS, ABL_METHODS
     from fsdbench.registry import get_env
 
-    abl = [m for m in ABL_METHODS if m in available and m != "fsdmp"] if env_name in ABL_ENVS else []
+    abl = _ablation_methods([env_name], available)
     if not from_shipped:
         build_and_train(stage, env_name, get_env(env_name).dataset_config(profile), profile,
                         [*table_methods, *abl], workers, console)
@@ -137,6 +146,46 @@ def build_and_train(stage, env_name: str, cfg, profile: str, methods: list[str],
         stage(f"train {m} {env_name} N={n}",
               lambda cls=cls, n=n: cls.train(env_name, profile=profile, N=n, console=console),
               f"fsdbench train {m} --env {env_name} --profile {profile}" + (f" --N {n}" if n != 64 else ""))
+
+
+def _ablation_methods(envs: list[str], available) -> list[str]:
+    from fsdbench.evaluation.tables import ABL_ENVS, ABL_METHODS
+
+    return [m for m in ABL_METHODS if m in available and m != "fsdmp"] if set(envs) & set(ABL_ENVS) else []
+
+
+def training_estimate(profile: str, envs: list[str], methods: list[str], repeats: int = 2) -> tuple[str, float]:
+    """(text, hours): each training stage's wall time on the current device, from a short timing of
+    one step of each learned planner (per robot, at the profile's batch; eager) times the steps it
+    trains at (`training_steps`)."""
+    import inspect
+
+    from fsdbench.device import current, describe
+    from fsdbench.diffusion.training import TrainConfig
+    from fsdbench.evaluation.bench import training_N, training_step
+    from fsdbench.registry import get_env, get_planner_class
+
+    batch = TrainConfig.for_profile(profile).batch_size
+    step_s: dict = {}
+    lines, total = [f"estimated training time ({profile} profile, {describe(current())}, one timed step "
+                    f"of each planner at batch {batch}):"], 0.0
+    for env_name in envs:
+        robot = get_env(env_name).robot_name
+        for m in dict.fromkeys(methods):
+            cls = get_planner_class(m)
+            if not getattr(cls, "learned", False):
+                continue
+            N = training_N(cls)
+            if (m, robot) not in step_s:
+                kw = {"profile": profile} if "profile" in inspect.signature(cls.bench_model).parameters else {}
+                step_s[m, robot] = training_step(m, env_name, batch=batch, N=N, repeats=repeats,
+                                                 compile=False, **kw)["step_ms"] / 1000
+            steps = cls.training_steps(env_name, profile, N)
+            hours = steps * step_s[m, robot] / 3600
+            total += hours
+            lines.append(f"  train {m} {env_name}: {steps:,} steps x {1000 * step_s[m, robot]:.0f} ms = {hours:,.1f} h")
+    lines.append(f"  all training stages: {total:,.1f} h")
+    return "\n".join(lines), total
 
 
 def estimate_text(profile: str, envs: list[str], methods: list[str]) -> str:

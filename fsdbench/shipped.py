@@ -228,7 +228,8 @@ def release_model(method: str, env_name: str, N: int | None = None, precision: s
     # the training loop records its FLOPs per step; older checkpoints get them recounted
     per_step = ck.get("flops_per_step") or checkpoint_step_flops(cls, env, ck)
     budget = {"steps": ck.get("step"), "train_minutes": round(ck.get("train_seconds", 0.0) / 60, 2),
-              "host_cpu": ck.get("host_cpu") or host_cpu(), "flops_per_step": per_step,
+              "host_cpu": ck.get("host_cpu") or host_cpu(), "train_device": ck.get("train_device", "cpu"),
+              "flops_per_step": per_step,
               "flops": per_step * int(ck.get("step", 0)) if per_step else None}
     release(ck, dest, chosen, {"budget": budget, "validation_valid_rate": {
         "queries": VAL_QUERIES, "samples": VAL_SAMPLES, "N": val_N, "by_precision": figures,

@@ -29,6 +29,7 @@ from functools import lru_cache
 
 import torch
 
+from fsdbench.device import randn
 from fsdbench.errors import UserError
 
 __all__ = [
@@ -75,13 +76,13 @@ def _check_k(K: int) -> int:
 
 
 def _dev(device: torch.device | str | None) -> torch.device:
-    return torch.device("cpu") if device is None else torch.device(device)
+    return torch.get_default_device() if device is None else torch.device(device)
 
 
 def grid(N: int, dtype: torch.dtype = torch.float32, device: torch.device | str | None = None) -> torch.Tensor:
     """Uniform grid τ_j = j/(N−1), j = 0..N−1 (both endpoints included; τ_0 = 0, τ_{N−1} = 1 exactly)."""
     N = _check_n(N)
-    return (torch.arange(N, dtype=torch.float64) / (N - 1)).to(dtype=dtype, device=_dev(device))
+    return (torch.arange(N, dtype=torch.float64, device="cpu") / (N - 1)).to(dtype=dtype, device=_dev(device))
 
 
 @lru_cache(maxsize=128)
@@ -92,11 +93,11 @@ def _sine_full64(N: int, K: int) -> torch.Tensor:
     entries with kj ≡ 0 (mod M) are set to exact zeros.
     """
     M = N - 1
-    k = torch.arange(1, K + 1, dtype=torch.int64)[:, None]
-    j = torch.arange(N, dtype=torch.int64)[None, :]
+    k = torch.arange(1, K + 1, dtype=torch.int64, device="cpu")[:, None]
+    j = torch.arange(N, dtype=torch.int64, device="cpu")[None, :]
     r = (k * j) % (2 * M)
     S = torch.sin(math.pi * r.to(torch.float64) / M)
-    return torch.where(r % M == 0, torch.zeros((), dtype=torch.float64), S)
+    return torch.where(r % M == 0, torch.zeros((), dtype=torch.float64, device="cpu"), S)
 
 
 @lru_cache(maxsize=128)
@@ -129,7 +130,7 @@ def _synthesis_matrix(N: int, K: int, dtype: torch.dtype, device: torch.device) 
 @lru_cache(maxsize=128)
 def _zero_end_analysis_cached(N: int, K: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     A = _sine_full64(N, K) * (2.0 / (N - 1))
-    tau = grid(N, torch.float64)
+    tau = grid(N, torch.float64, "cpu")
     A[:, 0] -= A @ (1 - tau)  # column 0 of A is 0, so this is exactly −A(1−τ)
     A[:, -1] -= A @ tau
     return A.to(dtype=dtype, device=device)
@@ -137,7 +138,7 @@ def _zero_end_analysis_cached(N: int, K: int, dtype: torch.dtype, device: torch.
 
 @lru_cache(maxsize=128)
 def _zero_end_analysis_with_ends_cached(N: int, K: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    ends = torch.zeros(2, N, dtype=torch.float64)
+    ends = torch.zeros(2, N, dtype=torch.float64, device="cpu")
     ends[0, 0] = ends[1, -1] = 1.0
     return torch.cat([_zero_end_analysis_cached(N, K, torch.float64, torch.device("cpu")), ends]).to(
         dtype=dtype, device=device)
@@ -154,7 +155,7 @@ def zero_end_analysis_with_ends_matrix(N: int, K: int, dtype: torch.dtype = torc
 
 @lru_cache(maxsize=128)
 def _synthesis_with_line_cached(N: int, K: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-    tau = grid(N, torch.float64)
+    tau = grid(N, torch.float64, "cpu")
     return torch.cat([_sine_full64(N, K).T, (1 - tau)[:, None], tau[:, None]], dim=1).to(dtype=dtype, device=device)
 
 
@@ -295,7 +296,7 @@ def from_zero_end(
 # --------------------------------------------------------------------------------------------
 
 def _modes64(K: int) -> torch.Tensor:
-    return torch.arange(1, _check_k(K) + 1, dtype=torch.float64)
+    return torch.arange(1, _check_k(K) + 1, dtype=torch.float64, device="cpu")
 
 
 def matern_eigs(
@@ -383,7 +384,7 @@ class SpectralPrior:
     def noise_eigs(self) -> torch.Tensor:
         """c_k, k = 1..K (orthonormal-basis covariance eigenvalues) [K], float64."""
         if self.white:
-            return torch.ones(self.K, dtype=torch.float64)
+            return torch.ones(self.K, dtype=torch.float64, device="cpu")
         return matern_eigs(self.K, self.sigma, self.kappa, self.alpha, normalize=self.normalize)
 
     def drift_eigs(self) -> torch.Tensor:
@@ -428,15 +429,15 @@ class SpectralPrior:
         """Sine-basis coefficients b of ξ ~ N(0, F⁻¹C), truncated to K modes: tensor of ``shape``.
 
         ``shape`` is the full coefficient shape [..., K, C] (modes second-to-last, must equal K).
-        b_k = √2 ξ^k with ξ^k = √(c_k/λ_k) ε^k, ε ~ N(0, 1), so Var(b_k) = 2 c_k/λ_k. The generator,
-        if given, must live on ``device``.
+        b_k = √2 ξ^k with ξ^k = √(c_k/λ_k) ε^k, ε ~ N(0, 1), so Var(b_k) = 2 c_k/λ_k. ε is drawn
+        on the generator's device (the CPU) and moved to ``device`` (default: the current device), so
+        a seed gives the same noise on every device.
         """
         shape = tuple(int(s) for s in shape)
         if len(shape) < 2 or shape[-2] != self.K:
             raise UserError(f"sample_xi_coeffs expects shape [..., K={self.K}, C], got {shape}")
-        dev = _dev(device) if generator is None or device is not None else generator.device
-        eps = torch.randn(shape, generator=generator, dtype=dtype, device=dev)
-        std = self.sine_variances().sqrt().to(dtype=dtype, device=dev)
+        eps = randn(shape, generator, dtype=dtype, device=_dev(device))
+        std = self.sine_variances().sqrt().to(dtype=dtype, device=eps.device)
         return eps * std[:, None]
 
     def sample_xi(

@@ -82,6 +82,10 @@ COMMANDS: dict[str, tuple[list[str], bool]] = {
     "train-probe-without-set": (["train", "fsdmp", "--env", "simple2d", "--probe", "wide"], False),
     "train-bad-probe-name": (["train", "fsdmp", "--env", "simple2d", "--set", "width=8", "--probe", "a b"], False),
     "bench-bad-section": (["bench", "--only", "checker,gpu"], False),
+    "train-device-cuda": (["train", "fsdmp", "--env", "simple2d", "--profile", "smoke", "--device", "cuda"], False),
+    "eval-bad-device": (["eval", "--env", "simple2d", "--methods", "linear", "--device", "tpu"], False),
+    "eval-bad-executor": (["eval", "--env", "simple2d", "--methods", "linear", "--executor", "dask"], False),
+    "reproduce-paper-on-cpu": (["reproduce", "--profile", "paper", "--env", "simple2d", "--methods", "fsdmp"], False),
     "plan-fsdmp-no-model": (["plan", "--method", "fsdmp", "--env", "simple2d", "--query", "0"], False),
     "unknown-option": (["envs", "--bogus"], False),
     "plugin-envs": (["envs"], True),
@@ -364,10 +368,19 @@ def test_unknown_env_lists_valid_names(cli):
         ("train-probe-without-set", "--probe names the model that --set trains"),
         ("train-bad-probe-name", "a probe name is"),
         ("bench-bad-section", "unknown bench section 'gpu'; valid: all, checker"),
+        ("eval-bad-device", "valid: auto | cpu | cuda[:i] | mps"),
+        ("eval-bad-executor", "unknown executor 'dask'; valid: local, ray"),
+        ("reproduce-paper-on-cpu", "add --yes to run it here"),
     ],
 )
 def test_bad_input(cli, name, expect):
     assert expect in user_error(cli(name))
+
+
+@uses("train-device-cuda")
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="this machine has CUDA")
+def test_device_cuda_without_cuda_is_one_line(cli):
+    assert "--device cuda: no CUDA device here" in user_error(cli("train-device-cuda"))
 
 
 @uses("plan-fsdmp-no-model")

@@ -159,14 +159,8 @@ def generate_context(env_name: str, cfg: DatasetConfig, ctx: int) -> dict:
 
 
 def _worker(job) -> dict:
-    env_name, cfg, ctx, path = job
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    from fsdbench.runtime import torch_setup
-
-    torch_setup().set_num_threads(1)
-    out = generate_context(env_name, cfg, ctx)
-    save_arrays(Path(path), out["arrays"], out["meta"])
-    return out["meta"]
+    """A local pool's job: one context, generated and written."""
+    return _save(job, _generate(job))
 
 
 def context_path(root: Path, ctx: int) -> Path:
@@ -193,9 +187,21 @@ def pending_contexts(root: Path, cfg: DatasetConfig, shard: tuple[int, int], rep
     return todo
 
 
+def _generate(job) -> dict:
+    """A context's arrays and record, made in a process of its own (an executor's task)."""
+    env_name, cfg, ctx, _ = job
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from fsdbench.runtime import torch_setup
+
+    torch_setup().set_num_threads(1)
+    return generate_context(env_name, cfg, ctx)
+
+
 def build(env_name: str, cfg: DatasetConfig, workers: int = 1, shard: str | None = None,
-          console=None, progress: bool = True) -> Path:
-    """Generate (or resume) a dataset. Each context runs in a fresh process (OMPL seeding)."""
+          console=None, progress: bool = True, executor=None) -> Path:
+    """Generate (or resume) a dataset. Each context runs in a fresh process (OMPL seeding): a
+    worker of a local pool, or with a Ray `executor` (`fsdbench.executors`) a task in a worker
+    process of its own, whose arrays this process writes."""
     import multiprocessing as mp
 
     from fsdbench.registry import get_env
@@ -238,16 +244,26 @@ def build(env_name: str, cfg: DatasetConfig, workers: int = 1, shard: str | None
     t0 = time.perf_counter()
     with _sigterm_as_interrupt(), progress_bar(console, progress, "{task.fields[kept]} kept",
                                                "{task.fields[rate]}", every_unit=True) as bar, \
-            ctx_mp.Pool(workers, maxtasksperchild=1, initializer=_exit_with_parent,
-                        initargs=(os.getpid(),)) as pool:
+            contextlib.ExitStack() as stack:
         task = bar.add_task(f"{env_name} contexts", total=len(jobs), kept="0/0", rate="")
-        for meta in pool.imap_unordered(_worker, jobs):
+        if executor is not None and executor.name != "local":
+            metas = (_save(job, out) for job, out in executor.map_unordered(_generate, jobs, fresh_process=True))
+        else:
+            pool = stack.enter_context(ctx_mp.Pool(workers, maxtasksperchild=1, initializer=_exit_with_parent,
+                                                   initargs=(os.getpid(),)))
+            metas = pool.imap_unordered(_worker, jobs)
+        for meta in metas:
             kept += meta["kept"]
             generated += meta["generated"]
             el = time.perf_counter() - t0
             bar.update(task, advance=1, kept=f"{kept}/{generated}",
                        rate=f"{generated / el * 60:.0f} traj/min")
     return root
+
+
+def _save(job, out: dict) -> dict:
+    save_arrays(Path(job[3]), out["arrays"], out["meta"])
+    return out["meta"]
 
 
 def _parent_gone(pid: int) -> bool:

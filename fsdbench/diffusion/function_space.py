@@ -20,12 +20,14 @@ absolute trajectory x̃_t + line, which is what obstacles depend on) and τ, all
 from __future__ import annotations
 
 import warnings
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn
 
 from fsdbench import spectral
+from fsdbench.device import rand, randn
 from fsdbench.diffusion.normalize import to_unit
 from fsdbench.diffusion.schedules import cosine_alpha_bar, timestep_embedding
 from fsdbench.errors import UserError
@@ -166,12 +168,11 @@ class FunctionSpaceDiffusion(nn.Module):
         cond_dim = 2 * dof + 2 * self.cfg.cond_fourier + 2 * kin_dim + self.cfg.time_embed
         in_ch = 2 * dof * (1 + self.cfg.pos_features) + 2 * self.cfg.fourier_features + len(self.cfg.clearance_scales) * n_spheres
         g = torch.Generator().manual_seed(1234)
-        self.register_buffer("fourier_B", self.cfg.fourier_scale * torch.randn(dof, self.cfg.fourier_features,
-                                                                                generator=g),
+        self.register_buffer("fourier_B", self.cfg.fourier_scale * randn((dof, self.cfg.fourier_features), g),
                              persistent=False)  # rebuilt from the config and the fixed seed
         g_c = torch.Generator().manual_seed(4321)
-        self.register_buffer("cond_fourier_B", self.cfg.cond_fourier_scale * torch.randn(
-            2 * dof, self.cfg.cond_fourier, generator=g_c), persistent=False)
+        self.register_buffer("cond_fourier_B", self.cfg.cond_fourier_scale * randn(
+            (2 * dof, self.cfg.cond_fourier), g_c), persistent=False)
         if self.cfg.backbone == "unet":
             from fsdbench.nn.unet import TemporalUNet
 
@@ -271,12 +272,12 @@ class FunctionSpaceDiffusion(nn.Module):
         """(x̂₀, ξ̂) as normalised coefficients [B, K, C] from b_t at time t [B], evaluated on N points."""
         ab = cosine_alpha_bar(t)
         a_k = self.prior.alpha_k(ab)[..., None]  # [B, K, 1]
-        tau = spectral.grid(N, dtype=b_t.dtype)
+        tau = spectral.grid(N, dtype=b_t.dtype, device=b_t.device)
         inputs, cond = self.net_input(b_t, q_s, q_g, tau), self.condition(q_s, q_g, t)
         low = self._bf16_training and self.training and torch.is_grad_enabled()
         # only the network's products in the lower precision (gradient-taking training calls); the
         # inputs, the analysis of its output, the targets and the losses stay float32
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=low):
+        with torch.autocast(b_t.device.type, dtype=torch.bfloat16) if low else nullcontext():
             out = self.net(inputs, tau, cond)
         out = out.float()
         # the output is a function; its zero-end part's first K modes are the prediction
@@ -299,7 +300,7 @@ class FunctionSpaceDiffusion(nn.Module):
         """Algorithm 1 on a batch of normalised clean coefficients b0 [B, K, C]; with `estimate`,
         also the X0Estimate of the batch (the training loop's collision term)."""
         B = b0.shape[0]
-        t = torch.rand(B, generator=generator)
+        t = rand(B, generator)
         xi = self.prior.sample_xi_coeffs(b0.shape, generator=generator)
         a_k = self.prior.alpha_k(cosine_alpha_bar(t))[..., None]
         b_t = a_k.sqrt() * b0 + (1 - a_k).sqrt() * xi
@@ -354,7 +355,7 @@ class FunctionSpaceDiffusion(nn.Module):
         if not low.any():
             return b_t
         n = int(low.sum())
-        t_prev = (t[low] + self.cfg.collision_loss_rollout * torch.rand(n, generator=generator)).clamp(max=1.0)
+        t_prev = (t[low] + self.cfg.collision_loss_rollout * rand(n, generator)).clamp(max=1.0)
         a_prev = self.prior.alpha_k(cosine_alpha_bar(t_prev))[..., None]
         xi_prev = self.prior.sample_xi_coeffs((n, *b0.shape[1:]), generator=generator)
         with torch.no_grad():

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from fsdbench.device import randint
 from fsdbench.diffusion.checkpoint import class_path, load_checkpoint, save_checkpoint
 from fsdbench.diffusion.ema import EMA
 from fsdbench.errors import UserError
@@ -162,12 +163,15 @@ def native_bf16() -> bool:
 
 def resolve_precision(precision: str, model=None) -> str:
     """The precision a training run uses: "auto" is "bf16" on a CPU with native bfloat16 products
-    for a model that can use them, else "fp32"; an explicit "bf16" for a model that cannot is an error."""
+    for a model that can use them, else "fp32" (on an accelerator too, until its valid rate under
+    bf16 is measured: docs/decisions.md: device-bf16); an explicit "bf16" for a model that cannot
+    is an error."""
     if precision not in PRECISIONS:
         raise UserError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     offers = model is None or hasattr(model, "set_training_precision")
+    on_cpu = model is None or all(p.device.type == "cpu" for p in model.parameters())
     if precision == "auto":
-        return "bf16" if native_bf16() and offers else "fp32"
+        return "bf16" if on_cpu and native_bf16() and offers else "fp32"
     if precision == "bf16" and not offers:
         raise UserError(f"{type(model).__name__} trains in float32 only (precision=bf16 is for fsdmp and its variants)")
     return precision
@@ -240,7 +244,7 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
     # the compute of one step, counted on the eager model before any compile (a checkpoint keeps it,
     # so a resumed run reports the same budget)
     flops_per_step = (old or {}).get("flops_per_step") or step_flops(
-        model, _batch(train_data, torch.randint(0, n, (cfg.batch_size,), generator=torch.Generator().manual_seed(0))),
+        model, _batch(train_data, randint(0, n, (cfg.batch_size,), torch.Generator().manual_seed(0))),
         cfg, collision_cost)
     if cfg.budget_tflop is not None:
         cfg = replace(cfg, steps=steps_for_budget(cfg.budget_tflop, flops_per_step))
@@ -250,6 +254,9 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
     from fsdbench.shipped import host_cpu
 
     host = host_cpu()
+    # the device the steps ran on: the model's (`fsdbench.device`; minutes compare only on one device)
+    device = next(model.parameters()).device
+    train_device = torch.cuda.get_device_name(device) if device.type == "cuda" else device.type
     opt = make_optimizer(model, cfg)
     ema = EMA(model, cfg.ema_decay, cfg.ema_warmup)
     precision = history = prepare_model(model, cfg)  # history: every precision the checkpoint has seen
@@ -297,7 +304,8 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
             "state_dict": model.state_dict(), "ema_state_dict": ema.state_dict(),
             "optimizer": opt.state_dict(), "step": step, "train_config": asdict(cfg),
             "train_seconds": wall, "val_loss": val, "training_precision": history,
-            "flops_per_step": flops_per_step, "train_flops": flops_per_step * step, "host_cpu": host, **meta,
+            "flops_per_step": flops_per_step, "train_flops": flops_per_step * step, "host_cpu": host,
+            "train_device": train_device, **meta,
         })
         if cfg.keep_every and step % cfg.keep_every == 0:
             import shutil
@@ -326,7 +334,7 @@ def train(model, train_data: dict, val_data: dict, cfg: TrainConfig, run_dir: Pa
                 break
             t0 = time.perf_counter()
             g = torch.Generator().manual_seed(1_000_003 * (cfg.seed + 1) + step)
-            idx = torch.randint(0, n, (cfg.batch_size,), generator=g)
+            idx = randint(0, n, (cfg.batch_size,), g)
             for group in opt.param_groups:
                 group["lr"] = lr_at(cfg, step)
             loss = train_step(model, opt, ema, _batch(train_data, idx), g, cfg.grad_clip, step + 1, cfg,

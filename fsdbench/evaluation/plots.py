@@ -74,10 +74,10 @@ def draw_panda(ax, env: Environment, q: np.ndarray, color="tab:blue", spheres=Tr
     robot = env.robot
     qt = torch.as_tensor(np.asarray(q, dtype=np.float32))
     links = robot.links(qt)
-    chain = np.stack([links[n].numpy() for n in PANDA_ALL_FRAMES])
+    chain = np.stack([links[n].cpu().numpy() for n in PANDA_ALL_FRAMES])
     ax.plot(chain[:, 0], chain[:, 1], chain[:, 2], "-o", color=color, markersize=3, linewidth=2)
     if spheres:
-        c = robot.spheres(qt).numpy()
+        c = robot.spheres(qt).cpu().numpy()
         ax.scatter(c[:, 0], c[:, 1], c[:, 2], s=(robot.sphere_radii * 400) ** 2 / 10, color=color, alpha=0.25)
 
 
@@ -102,7 +102,7 @@ def environment_figure(env: Environment, setting: str, q=None, trajs=None, title
             import torch
 
             for t in np.asarray(trajs).reshape(-1, *np.asarray(trajs).shape[-2:]):
-                ee = env.robot.links(torch.as_tensor(t, dtype=torch.float32))["ee_link"].numpy()
+                ee = env.robot.links(torch.as_tensor(t, dtype=torch.float32))["ee_link"].cpu().numpy()
                 ax.plot(ee[:, 0], ee[:, 1], ee[:, 2], lw=0.8, alpha=0.7)
     ax.set_title(title or f"{env.name} ({setting})")
     fig.tight_layout()

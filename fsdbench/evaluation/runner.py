@@ -47,36 +47,62 @@ def parse_methods(spec: str) -> list[str]:
     return names
 
 
-def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
-    """Evaluate; returns counts of rows written / skipped and the notes (skips, missing models)."""
-    from fsdbench.evaluation import queries as qmod
-    from fsdbench.evaluation.metrics import query_metrics
+#: queries per Ray task: small enough that the progress bars move and a lost worker costs little,
+#: large enough that a task's start (a model load) stays a small share of it
+QUERIES_PER_TASK = 5
+
+
+@dataclass(frozen=True)
+class EvalUnit:
+    """A cell's queries that one task evaluates, with what the driver saw of the cell's model (the
+    task refuses to write rows of another model)."""
+
+    env: str
+    method: str
+    setting: str
+    N: int
+    queries: tuple[int, ...]
+    checkpoint_id: str | None
+    settings_id: str
+
+
+def run(spec: EvalSpec, store, console=None, progress: bool = True, executor=None) -> dict:
+    """Evaluate; returns counts of rows written / skipped and the notes (skips, missing models).
+
+    `executor` (`fsdbench.executors`): None or local evaluates every cell here, a row at a time;
+    ray evaluates each cell's missing queries as tasks of `QUERIES_PER_TASK` queries. The driver
+    writes every row, so the store's rows are the same either way."""
     from fsdbench.evaluation.tables import NOT_APPLICABLE
-    from fsdbench.geometry.validity import ValidityChecker
     from fsdbench.learned import print_model_origin
-    from fsdbench.planner import Problem
-    from fsdbench.registry import get_env, make_planner
-    from fsdbench.runtime import git_commit, progress_bar, torch_setup
+    from fsdbench.registry import get_env
+    from fsdbench.runtime import progress_bar, torch_setup
 
     torch_setup()
+    _CACHE.clear()  # planners and query sets of this run only (a model may have changed since)
     store.claim_stream(spec.stream)
     notes, written, skipped, origins = [], 0, 0, set()
+    remote = executor is not None and executor.name != "local"
+    units = []
     i_shard, n_shard = spec.shard
-    commit, host = git_commit(), platform.node()
     with progress_bar(console, progress, "valid {task.fields[valid]}", every_unit=True) as bar:
+        tasks = {}
+
+        def record(unit: EvalUnit, rows: list[dict]) -> None:
+            nonlocal written
+            for row in rows:
+                store.write(row)
+                written += 1
+                task, vals = tasks[unit.env, unit.method, unit.setting, unit.N]
+                vals.append(row["valid"])
+                bar.update(task, advance=1, valid=f"{np.mean(vals):.1%}")
+
         for env_name in spec.envs:
-            env = get_env(env_name)
-            # the rows name a query by its stream index; each setting has its own filtered set
-            query_sets = {setting: qmod.select(env, setting, spec.queries, spec.query_set, kind=spec.stream)
-                          for setting in spec.settings}
+            get_env(env_name)
             for method in spec.methods:
-                planner = make_planner(method, env, seed=spec.seed)
+                planner = _planner(method, env_name, spec.seed)
                 for setting in spec.settings:
-                    index, set_starts, set_goals = query_sets[setting]
-                    starts = dict(zip(index.tolist(), set_starts, strict=True))
-                    goals = dict(zip(index.tolist(), set_goals, strict=True))
+                    index = _query_set(spec, env_name, setting)[0]
                     mine = [int(q) for k, q in enumerate(index) if k % n_shard == i_shard - 1]
-                    checker = ValidityChecker(env, setting, checker=spec.checker)
                     for N in spec.Ns:
                         label = f"{env_name} {method} {setting} N={N}"
                         if not planner.supports(N):
@@ -95,40 +121,144 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True) -> dict:
                         except UserError as exc:
                             notes.append(f"{label}: {exc}")
                             continue
-                        info = getattr(planner, "checkpoint_info", {}) if getattr(planner, "learned", False) else {}
-                        info = info or {}
-                        ckpt = info.get("checkpoint_id")
+                        ckpt = _checkpoint_info(planner).get("checkpoint_id")
                         settings_id = planner.settings_id(setting == "extra")
                         todo = [q for q in mine if not store.has(env_name, setting, method, N, q, checkpoint=ckpt,
                                                                  settings=settings_id, stream=spec.stream)]
                         skipped += len(mine) - len(todo)
                         if not todo:
                             continue
-                        task = bar.add_task(label, total=len(todo), valid="-")
-                        vals = []
-                        for q in todo:
-                            problem = Problem(env, setting, starts[q], goals[q])
-                            guide = setting == "extra"
-                            t0 = time.perf_counter()
-                            trajs = planner.plan(problem, spec.samples, N, guide=guide)
-                            plan_s = time.perf_counter() - t0
-                            t1 = time.perf_counter()
-                            # exhaustive: the collision intensity counts every colliding configuration
-                            res = checker.check(trajs, exhaustive=True)
-                            check_s = time.perf_counter() - t1
-                            row = {"env": env_name, "setting": setting, "method": method, "N": N, "query": q,
-                                   **query_metrics(np.asarray(trajs, dtype=np.float64), res),
-                                   "guided": guide, "plan_seconds": plan_s, "check_seconds": check_s,
-                                   "checker": spec.checker, "seed": spec.seed, "profile": spec.profile,
-                                   "commit": commit, "host": host, "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                                   "checkpoint_step": info.get("step"), "checkpoint_id": ckpt,
-                                   "settings_id": settings_id, "stream": spec.stream,
-                                   "dataset_id": info.get("dataset_id")}
-                            store.write(row)
-                            written += 1
-                            vals.append(row["valid"])
-                            bar.update(task, advance=1, valid=f"{np.mean(vals):.1%}")
+                        tasks[env_name, method, setting, N] = (bar.add_task(label, total=len(todo), valid="-"), [])
+                        if remote:
+                            units += [EvalUnit(env_name, method, setting, N, tuple(todo[i:i + QUERIES_PER_TASK]),
+                                               ckpt, settings_id) for i in range(0, len(todo), QUERIES_PER_TASK)]
+                        else:
+                            unit = EvalUnit(env_name, method, setting, N, tuple(todo), ckpt, settings_id)
+                            evaluate(spec, unit, on_row=lambda row, unit=unit: record(unit, [row]))
+        if remote:
+            context = worker_context()
+            for unit, rows in executor.map_unordered(_RemoteEvaluate(spec, context), units):
+                record(unit, rows)
     for cell in sorted(store.unchecked_settings):
         notes.append(f"{cell}: rows kept from before planner settings were recorded (not checked against "
                      f"the current settings); delete {store.root / cell} to redo them")
     return {"written": written, "skipped": skipped, "notes": notes}
+
+
+# ---- one unit's evaluation (here, or in a Ray worker) -----------------------------------------
+# A worker process keeps its planners, checkers and query sets between the units it runs.
+_CACHE: dict = {}
+
+
+def _planner(method: str, env_name: str, seed: int):
+    from fsdbench.registry import get_env, make_planner
+
+    key = ("planner", method, env_name, seed)
+    if key not in _CACHE:
+        _CACHE[key] = make_planner(method, get_env(env_name), seed=seed)
+    return _CACHE[key]
+
+
+def _query_set(spec: EvalSpec, env_name: str, setting: str):
+    """(stream indices, starts, goals) of a setting's filtered query set; rows name a query by its
+    stream index."""
+    from fsdbench.evaluation import queries as qmod
+    from fsdbench.registry import get_env
+
+    key = ("queries", env_name, setting, spec.queries, spec.query_set, spec.stream)
+    if key not in _CACHE:
+        _CACHE[key] = qmod.select(get_env(env_name), setting, spec.queries, spec.query_set, kind=spec.stream)
+    return _CACHE[key]
+
+
+def _checker(env_name: str, setting: str, checker: str):
+    from fsdbench.geometry.validity import ValidityChecker
+    from fsdbench.registry import get_env
+
+    key = ("checker", env_name, setting, checker)
+    if key not in _CACHE:
+        _CACHE[key] = ValidityChecker(get_env(env_name), setting, checker=checker)
+    return _CACHE[key]
+
+
+def _checkpoint_info(planner) -> dict:
+    return (getattr(planner, "checkpoint_info", {}) if getattr(planner, "learned", False) else {}) or {}
+
+
+def evaluate(spec: EvalSpec, unit: EvalUnit, on_row=None) -> list[dict]:
+    """The rows of `unit`'s queries (`on_row` called with each as it is finished)."""
+    from fsdbench.evaluation.metrics import query_metrics
+    from fsdbench.planner import Problem
+    from fsdbench.registry import get_env
+    from fsdbench.runtime import git_commit
+
+    env = get_env(unit.env)
+    planner = _planner(unit.method, unit.env, spec.seed)
+    planner.check_N(unit.N)
+    info = _checkpoint_info(planner)
+    if info.get("checkpoint_id") != unit.checkpoint_id:
+        raise UserError(f"{unit.env} {unit.method} N={unit.N}: this worker's model is "
+                        f"{info.get('checkpoint_id')}, the driver's {unit.checkpoint_id} (a changed or "
+                        f"unshared work directory)")
+    index, set_starts, set_goals = _query_set(spec, unit.env, unit.setting)
+    where = {int(q): k for k, q in enumerate(index.tolist())}
+    checker = _checker(unit.env, unit.setting, spec.checker)
+    commit, host = git_commit(), platform.node()
+    guide = unit.setting == "extra"
+    rows = []
+    for q in unit.queries:
+        problem = Problem(env, unit.setting, set_starts[where[q]], set_goals[where[q]])
+        t0 = time.perf_counter()
+        trajs = planner.plan(problem, spec.samples, unit.N, guide=guide)
+        plan_s = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        # exhaustive: the collision intensity counts every colliding configuration
+        res = checker.check(trajs, exhaustive=True)
+        check_s = time.perf_counter() - t1
+        row = {"env": unit.env, "setting": unit.setting, "method": unit.method, "N": unit.N, "query": q,
+               **query_metrics(np.asarray(trajs, dtype=np.float64), res),
+               "guided": guide, "plan_seconds": plan_s, "check_seconds": check_s,
+               "checker": spec.checker, "seed": spec.seed, "profile": spec.profile,
+               "commit": commit, "host": host, "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
+               "checkpoint_step": info.get("step"), "checkpoint_id": unit.checkpoint_id,
+               "settings_id": unit.settings_id, "stream": spec.stream,
+               "dataset_id": info.get("dataset_id")}
+        rows.append(row)
+        if on_row is not None:
+            on_row(row)
+    return rows
+
+
+def worker_context() -> dict:
+    """What a worker process needs of the driver's set-up: the work directory (absolute), the
+    shipped models' home and the device."""
+    import os
+    from pathlib import Path
+
+    from fsdbench.device import current
+    from fsdbench.runtime import workdir
+
+    return {"FSDBENCH_HOME": str(Path(workdir()).resolve()),
+            "FSDBENCH_MODELS": os.environ.get("FSDBENCH_MODELS"),
+            "FSDBENCH_MODEL_SOURCE": os.environ.get("FSDBENCH_MODEL_SOURCE"),
+            "device": str(current())}
+
+
+class _RemoteEvaluate:
+    """`evaluate` as a picklable callable for the executor's workers (one thread each)."""
+
+    def __init__(self, spec: EvalSpec, context: dict):
+        self.spec, self.context = spec, context
+
+    def __call__(self, unit: EvalUnit) -> list[dict]:
+        import os
+
+        from fsdbench import device
+        from fsdbench.runtime import torch_setup
+
+        for key, value in self.context.items():
+            if key.startswith("FSDBENCH_") and value is not None:
+                os.environ[key] = value
+        torch_setup().set_num_threads(1)
+        device.use(self.context["device"])
+        return evaluate(self.spec, unit)

@@ -120,7 +120,7 @@ class FCLChecker:
         self._self = None
         groups = getattr(self.robot, "_self_groups", None) if self.robot.dof > 3 else None
         if groups is not None:
-            upper, link2, link4, base_c, base_r, radii = (g.numpy() for g in groups)
+            upper, link2, link4, base_c, base_r, radii = (g.cpu().numpy() for g in groups)
             used = np.unique(np.concatenate([upper, link2, link4]))
             own = None if self.margin == 0.0 else _spheres(radii[used])
             obj = dict(zip(used.tolist(), own or [self._robot_objs[i] for i in used], strict=True))
@@ -147,7 +147,7 @@ class FCLChecker:
         import torch
 
         with torch.inference_mode():
-            c = self._fk_robot.spheres(torch.as_tensor(q, dtype=torch.float64)).numpy()
+            c = self._fk_robot.spheres(torch.as_tensor(q, dtype=torch.float64)).cpu().numpy()
         if self.dim == 2:
             c = np.concatenate([c, np.zeros((*c.shape[:-1], 1))], axis=-1)
         return c

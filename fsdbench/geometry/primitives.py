@@ -61,10 +61,11 @@ class ObstacleSet:
         }
 
     def tensors(self, dtype=None, device=None):
-        """The same arrays as torch tensors, cached per (dtype, device)."""
+        """The same arrays as torch tensors, cached per (dtype, device; default: the current device)."""
         import torch
 
         dtype = dtype or torch.float32
+        device = torch.get_default_device() if device is None else torch.device(device)
         key = (dtype, str(device))
         if key not in self._cache:
             self._cache[key] = {k: torch.as_tensor(v, dtype=dtype, device=device) for k, v in self.arrays().items()}

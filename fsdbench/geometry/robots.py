@@ -176,10 +176,11 @@ class Panda(Robot):
 
         torch = torch_setup()
         # pytorch-kinematics prints harmless URDF-parser warnings; keep the user's terminal clean.
+        # parsed on the CPU, then moved to the current device (`fsdbench.device`)
         with open(os.devnull, "w") as devnull, contextlib.redirect_stderr(devnull), \
-                contextlib.redirect_stdout(io.StringIO()):
+                contextlib.redirect_stdout(io.StringIO()), torch.device("cpu"):
             chain = pk.build_chain_from_urdf(self.urdf_bytes())
-        return chain.to(dtype=self._dtype or torch.float32)
+        return chain.to(dtype=self._dtype or torch.float32, device=torch.get_default_device())
 
     def _chain_for(self, dtype):
         if dtype == self.chain.dtype:
@@ -477,7 +478,7 @@ class ChainKinematics:
         fixed = torch.linalg.multi_dot(statics[:first + 1]) if first else statics[0]
         reach = sum(float(m[:3, 3].norm()) for m in statics[first + 1:])
         longest = max(float(torch.tensor(off, dtype=torch.float64).norm()) for _, off in spheres)
-        self.reach_centre, self.reach_radius = fixed[:3, 3].numpy(), reach + longest
+        self.reach_centre, self.reach_radius = fixed[:3, 3].cpu().numpy(), reach + longest
 
     @staticmethod
     def _subtree(frame) -> set:

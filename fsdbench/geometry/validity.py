@@ -220,7 +220,7 @@ class ValidityChecker:
 
         q = torch.as_tensor(np.asarray(q), dtype=torch.float64).reshape(-1, self.robot.dof)
         ob, se, ws = self.config_flags(q, all_classes=False)
-        return (self.within_limits(q) & ~ob & ~se & ~ws).numpy()
+        return (self.within_limits(q) & ~ob & ~se & ~ws).cpu().numpy()
 
     # ---- trajectories ---------------------------------------------------------------------------
     def densify(self, trajs):
@@ -325,7 +325,7 @@ class ValidityChecker:
             else:
                 reason.append("valid")
         valid = np.array([r == "valid" for r in reason], dtype=bool)
-        return CheckResult(valid, reason, tot.numpy(), counts[3].numpy())
+        return CheckResult(valid, reason, tot.cpu().numpy(), counts[3].cpu().numpy())
 
     def _configs_per_trajectory(self, trajs):
         """The number of configurations `densify` enumerates per trajectory [B]."""

@@ -54,6 +54,10 @@ class FSDMPPlanner(LearnedPlanner):
         return recipes.Recipe()
 
     @classmethod
+    def training_steps(cls, env_name: str, profile: str, N: int = 64) -> int:
+        return cls.recipe(env_name, profile).steps or super().training_steps(env_name, profile, N)
+
+    @classmethod
     def model_config(cls, robot_name: str | None = None, env_name: str | None = None, profile: str | None = None,
                      **overrides) -> FSDConfig:
         """FSDConfig's defaults, then the robot's, then the (profile, environment) recipe's, then the
@@ -105,19 +109,15 @@ class FSDMPPlanner(LearnedPlanner):
         # the values that reproduce the sampler from before each option existed
         return self.without_later_defaults(out, {"rho": 1.0, "noise_scale": 1.0})
 
-    def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
+    def sample(self, problem: Problem, n_samples: int, N: int, guide: bool = False):
         from fsdbench.diffusion.guidance import TrajectoryCost
         from fsdbench.diffusion.sampling import ddim_sample
 
-        self.check_N(N)
         model = self.load()
         gen, q_s, q_g = self.sampling_inputs(problem, n_samples)
         gcfg = self.guide_config() if guide else None
         cost = TrajectoryCost.from_config(self.env, problem.setting, gcfg) if guide else None
-        out = ddim_sample(model, q_s, q_g, N, cost=cost, guide=gcfg, generator=gen, **self.sampler_options())
-        out = out.double().numpy()
-        out[:, 0], out[:, -1] = problem.q_start, problem.q_goal  # float32 -> float64 round-off only
-        return out
+        return ddim_sample(model, q_s, q_g, N, cost=cost, guide=gcfg, generator=gen, **self.sampler_options())
 
     @classmethod
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = 64,
@@ -164,7 +164,7 @@ class FSDMPPlanner(LearnedPlanner):
         if segments or reverse or splices:
             from fsdbench.data.augment import augmented_paths
 
-            train_paths = x[~torch.as_tensor(split_contexts(data.context, seed=tcfg.seed))].numpy()
+            train_paths = x[~torch.as_tensor(split_contexts(data.context, seed=tcfg.seed))].cpu().numpy()
             aug = torch.as_tensor(augmented_paths(train_paths, reverse, segments, recipes.SEGMENT_MIN,
                                                   np.random.default_rng(tcfg.seed)))
             if splices:
@@ -241,13 +241,15 @@ def _bench_model(cls, env, batch: int, N: int, profile: str = "cpu"):
     `fsdbench bench`)."""
     import torch
 
+    from fsdbench.device import rand, randn
+
     cfg = cls.model_config(env.robot_name, env.name, profile)
     dof = env.robot.dof
     model = cls.new_model(env, cfg, N)
     g = torch.Generator().manual_seed(0)
     lo, hi = torch.as_tensor(env.robot.q_lower).float(), torch.as_tensor(env.robot.q_upper).float()
-    q = lambda: lo + (hi - lo) * torch.rand(batch, dof, generator=g)  # noqa: E731
-    return model, {"b0": torch.randn(batch, cfg.modes, dof, generator=g) * 0.3, "q_s": q(), "q_g": q()}
+    q = lambda: lo + (hi - lo) * rand((batch, dof), g)  # noqa: E731
+    return model, {"b0": randn((batch, cfg.modes, dof), g) * 0.3, "q_s": q(), "q_g": q()}
 
 
 FSDMPPlanner.bench_model = classmethod(_bench_model)

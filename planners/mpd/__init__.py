@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from fsdbench.device import rand, randint, randn
 from fsdbench.diffusion.normalize import from_unit, to_unit
 from fsdbench.errors import CorruptArtifact, UserError
 from fsdbench.learned import (
@@ -53,6 +54,8 @@ DURATION = 5.0  # trajectory duration (s), mpd-reference §5.1
 #: steps): a time budget, several hours per environment at N = 1024; override with --steps
 #: (docs/decisions.md: mpd-retrain-cpu).
 RETRAIN_CPU_STEPS = 4000
+#: the reference's training steps, the paper profile's (mpd-reference.md §4)
+REFERENCE_STEPS = 500_000
 SMOKE_RETRAIN_STEPS = 20
 
 
@@ -154,8 +157,8 @@ class MPDDiffusion(nn.Module):
         conditions and are inpainted in x_t). With `estimate`, also the X0Estimate: x̂₀ as the
         sampler forms it (clamped to the data range), endpoints the conditions, t = step / steps."""
         B = x0.shape[0]
-        t = torch.randint(0, self.n_steps, (B,), generator=generator)
-        noise = torch.randn(x0.shape, generator=generator)
+        t = randint(0, self.n_steps, (B,), generator)
+        noise = randn(x0.shape, generator)
         x_t = self.sqrt_ab[t][:, None, None] * x0 + self.sqrt_1mab[t][:, None, None] * noise
         x_t = self.apply_conditions(x_t, x0[:, 0], x0[:, -1])
         pred = self.eps(x_t, t)
@@ -175,7 +178,7 @@ class MPDDiffusion(nn.Module):
         """Unnormalised positions [B, H, dof] (endpoints exact). `guide`: an MPDGuide or None."""
         B, H, D = q_s.shape[0], self.horizon, self.state_dim
         c0, c1 = self.conditions(q_s.float(), q_g.float())
-        x = self.apply_conditions(torch.randn((B, H, D), generator=generator), c0, c1)
+        x = self.apply_conditions(randn((B, H, D), generator), c0, c1)
         for t in list(range(self.n_steps - 1, -1, -1)) + [0] * n_extra:
             tt = torch.full((B,), t, dtype=torch.long)
             e = self.eps(x, tt)
@@ -184,7 +187,7 @@ class MPDDiffusion(nn.Module):
             if guide is not None and t < guide.t_start:
                 mean = guide(self, mean, c0, c1)
             if t > 0:
-                mean = mean + noise_std * self.post_std[t] * torch.randn(mean.shape, generator=generator)
+                mean = mean + noise_std * self.post_std[t] * randn(mean.shape, generator)
             x = self.apply_conditions(mean, c0, c1)
         q = self.unnormalize(x)[..., :self.dof]
         q[:, 0], q[:, -1] = q_s, q_g
@@ -300,23 +303,19 @@ class MPDPlanner(LearnedPlanner):
         opts = {k: self.options[k] for k in self.guide_defaults if k in self.options}
         return MPDGuide(self.env, problem.setting, N, **{**self.guide_defaults, **opts})
 
-    def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
-        self.check_N(N)
+    def sample(self, problem: Problem, n_samples: int, N: int, guide: bool = False):
         model = self.model_for(N)
         gen, q_s, q_g = self.sampling_inputs(problem, n_samples)
         g = self.make_guide(problem, N) if guide else None
-        out = model.sample(q_s, q_g, noise_std=float(self.options.get("noise_std", self.noise_std)),
-                           n_extra=int(self.options.get("n_extra", self.n_extra)), guide=g, generator=gen)
-        out = out.double().numpy()
-        out[:, 0], out[:, -1] = problem.q_start, problem.q_goal
-        return out
+        return model.sample(q_s, q_g, noise_std=float(self.options.get("noise_std", self.noise_std)),
+                            n_extra=int(self.options.get("n_extra", self.n_extra)), guide=g, generator=gen)
 
     @classmethod
     def bench_model(cls, env, batch: int, N: int):
         """A freshly initialised model and a synthetic normalised batch (for `fsdbench bench`)."""
         g = torch.Generator().manual_seed(0)
         model = MPDDiffusion(env.robot.dof, N, unet_mults(N) or (1, 2, 4))
-        return model, {"x0": torch.rand(batch, N, 2 * env.robot.dof, generator=g) * 2 - 1}
+        return model, {"x0": rand((batch, N, 2 * env.robot.dof), g) * 2 - 1}
 
     # training ----------------------------------------------------------------------------------
     @classmethod
@@ -329,8 +328,15 @@ class MPDPlanner(LearnedPlanner):
     def train_config(cls, profile: str, N: int, steps, eval_every, seed, overrides: dict | None = None):
         from fsdbench.diffusion.training import TrainConfig
 
-        # the profile's budget (cpu: 20,000 steps) unless --steps (docs/decisions.md: mpd-cpu-steps)
+        # the profile's budget (cpu: 20,000 steps; paper: the reference's) unless --steps
+        # (docs/decisions.md: mpd-cpu-steps)
+        if steps is None and profile == "paper":
+            steps = REFERENCE_STEPS
         return TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed, **(overrides or {}))
+
+    @classmethod
+    def training_steps(cls, env_name: str, profile: str, N: int = MPD_N) -> int:
+        return cls.train_config(profile, N, None, None, None).steps
 
     @classmethod
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = MPD_N,
@@ -448,6 +454,8 @@ class MPDRetrainPlanner(MPDPlanner):
         elif profile == "smoke" and N > MPD_N:
             # a step at N = 1024 costs ~40x one at N = 64: the smoke run proves the stage, in seconds
             extra = dict(steps=SMOKE_RETRAIN_STEPS, batch_size=8, checkpoint_every=10, val_every=10)
+        elif profile == "paper":
+            extra = dict(steps=REFERENCE_STEPS)
         if steps is not None:
             extra["steps"] = steps
         return TrainConfig.for_profile(profile, eval_every=eval_every, seed=seed, **extra, **(overrides or {}))

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from fsdbench.device import rand, randint, randn
 from fsdbench.diffusion.normalize import from_unit, to_unit
 from fsdbench.learned import (
     LearnedPlanner,
@@ -75,6 +76,10 @@ def ddim_timesteps(total: int, steps: int, skip: str = "quadratic") -> list[tupl
     times = list(reversed(times))
     pairs = list(zip(times[:-1], times[1:], strict=True))
     return [(1, 0) if tn < 0 else (t, tn) for t, tn in pairs]
+
+
+#: the reference's training steps per robot, the paper profile's (mpd-splines-reference.md §3)
+REFERENCE_STEPS = {"pointmass": 2_000_000, "panda": 3_000_000}
 
 
 class MPDSplineDiffusion(nn.Module):
@@ -132,8 +137,8 @@ class MPDSplineDiffusion(nn.Module):
         """MSE(ε̂, ε) on normalised learnable control points; with `estimate`, also the X0Estimate:
         the trajectory of x̂₀'s control points at the training grid of 64 waypoints, t = step / steps."""
         B = cp0.shape[0]
-        t = torch.randint(0, self.n_steps, (B,), generator=generator)
-        noise = torch.randn(cp0.shape, generator=generator)
+        t = randint(0, self.n_steps, (B,), generator)
+        noise = randn(cp0.shape, generator)
         ab = self.alpha_bar[t][:, None, None]
         x_t = ab.sqrt() * cp0 + (1 - ab).sqrt() * noise
         pred = self.eps(x_t, t, self.context(ctx))
@@ -180,7 +185,7 @@ class MPDSplineDiffusion(nn.Module):
                guide=None, generator: torch.Generator | None = None) -> torch.Tensor:
         Bn = q_s.shape[0]
         ctx_emb = self.context(self.context_input(q_s, q_g))
-        x = torch.randn((Bn, self.n_learn, self.dof), generator=generator)
+        x = randn((Bn, self.n_learn, self.dof), generator)
         pairs = ddim_timesteps(self.n_steps, steps, skip)
         guided_from = len(pairs) - guide.n_active(len(pairs)) if guide is not None else len(pairs) + 1
         for k, (t, tn) in enumerate(pairs):
@@ -198,7 +203,7 @@ class MPDSplineDiffusion(nn.Module):
             else:
                 x = self._ddim_update(x, e, a, an, c)
             if tn >= 1 and eta > 0:
-                x = x + sigma * torch.randn(x.shape, generator=generator)
+                x = x + sigma * randn(x.shape, generator)
         return self.to_trajectory(x, q_s, q_g, N)
 
 
@@ -261,16 +266,12 @@ class MPDSplinePlanner(LearnedPlanner):
         d = self.guide_defaults()
         return SplineGuide(self.env, problem.setting, **{**d, **{k: self.options[k] for k in d if k in self.options}})
 
-    def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
-        self.check_N(N)
+    def sample(self, problem: Problem, n_samples: int, N: int, guide: bool = False):
         model = self.load()
         gen, q_s, q_g = self.sampling_inputs(problem, n_samples)
-        out = model.sample(q_s, q_g, N, steps=int(self.options.get("steps", self.ddim_steps)),
-                           eta=float(self.options.get("eta", self.eta)),
-                           guide=self.make_guide(problem) if guide else None, generator=gen)
-        out = out.double().numpy()
-        out[:, 0], out[:, -1] = problem.q_start, problem.q_goal
-        return out
+        return model.sample(q_s, q_g, N, steps=int(self.options.get("steps", self.ddim_steps)),
+                            eta=float(self.options.get("eta", self.eta)),
+                            guide=self.make_guide(problem) if guide else None, generator=gen)
 
     @staticmethod
     def architecture(env) -> dict:
@@ -286,8 +287,18 @@ class MPDSplinePlanner(LearnedPlanner):
         g = torch.Generator().manual_seed(0)
         n_learn = learnable_count(default_control_points(env.name))
         model = MPDSplineDiffusion(env.robot.dof, n_learn, **cls.architecture(env))
-        return model, {"cp0": torch.rand(batch, n_learn, env.robot.dof, generator=g) * 2 - 1,
-                       "ctx": torch.rand(batch, 2 * env.robot.dof, generator=g) * 2 - 1}
+        return model, {"cp0": rand((batch, n_learn, env.robot.dof), g) * 2 - 1,
+                       "ctx": rand((batch, 2 * env.robot.dof), g) * 2 - 1}
+
+    @classmethod
+    def training_steps(cls, env_name: str, profile: str, N: int = 64) -> int:
+        """The reference's 2M (point mass) or 3M (Panda) steps at the paper profile
+        (mpd-splines-reference.md §3), the profile's elsewhere."""
+        from fsdbench.registry import get_env
+
+        if profile == "paper":
+            return REFERENCE_STEPS[get_env(env_name).robot_name]
+        return super().training_steps(env_name, profile, N)
 
     @classmethod
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = 64,
@@ -303,7 +314,9 @@ class MPDSplinePlanner(LearnedPlanner):
         desired = int(model_overrides.pop("n_control_points", default_control_points(env_name)))
         n_learn = learnable_count(desired)
         arch = {**cls.architecture(env), **model_overrides}
-        # the profile's budget (cpu: 20,000 steps) unless --steps (docs/decisions.md: mpd-spline-cpu)
+        # the profile's budget (cpu: 20,000 steps; paper: the reference's) unless --steps
+        # (docs/decisions.md: mpd-spline-cpu)
+        steps = cls.training_steps(env_name, profile) if steps is None else steps
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed,
                                        **{**cls.train_defaults, **(train_overrides or {})})
         data = training_dataset(env_name, dataset_profile or profile, contexts)
