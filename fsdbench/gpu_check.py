@@ -51,18 +51,16 @@ def training_steps(names: tuple[str, ...], steps: int, profile: str | None, env_
     """`steps` timed training steps of every learned planner (`fsdbench bench`'s step), eager: the
     training loop compiles FSD-MP's network, a compile of 10-60 s per model that ten planners'
     worth would take most of the check's minutes."""
-    import inspect
-
     from fsdbench.evaluation.bench import training_N, training_step
     from fsdbench.registry import get_planner_class
 
     ok = True
     for name in names:
         cls = get_planner_class(name)
-        kw = {"profile": profile} if profile and "profile" in inspect.signature(cls.bench_model).parameters else {}
         t0 = time.perf_counter()
         try:
-            r = training_step(name, env_name, batch=batch, N=training_N(cls), repeats=steps, compile=False, **kw)
+            r = training_step(name, env_name, batch=batch, N=training_N(cls), repeats=steps, compile=False,
+                              profile=profile)
         except Exception as exc:  # report every planner, then fail
             _say(f"  {name:14s} FAILED: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
             ok = False

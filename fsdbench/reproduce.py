@@ -158,8 +158,6 @@ def training_estimate(profile: str, envs: list[str], methods: list[str], repeats
     """(text, hours): each training stage's wall time on the current device, from a short timing of
     one step of each learned planner (per robot, at the profile's batch; eager) times the steps it
     trains at (`training_steps`)."""
-    import inspect
-
     from fsdbench.device import current, describe
     from fsdbench.diffusion.training import TrainConfig
     from fsdbench.evaluation.bench import training_N, training_step
@@ -177,9 +175,8 @@ def training_estimate(profile: str, envs: list[str], methods: list[str], repeats
                 continue
             N = training_N(cls)
             if (m, robot) not in step_s:
-                kw = {"profile": profile} if "profile" in inspect.signature(cls.bench_model).parameters else {}
                 step_s[m, robot] = training_step(m, env_name, batch=batch, N=N, repeats=repeats,
-                                                 compile=False, **kw)["step_ms"] / 1000
+                                                 compile=False, profile=profile)["step_ms"] / 1000
             steps = cls.training_steps(env_name, profile, N)
             hours = steps * step_s[m, robot] / 3600
             total += hours

@@ -245,7 +245,7 @@ def test_bench_training_step_runs_for_each_learned_planner(method):
     """`fsdbench bench` times one optimiser step of every learned planner's freshly built model."""
     from fsdbench.evaluation.bench import training_step
 
-    r = training_step(method, "simple2d", batch=4, repeats=1)
+    r = training_step(method, "simple2d", batch=4, repeats=1, compile=False)  # compiled: test_fsdmp
     assert r["params"] > 0 and r["step_ms"] > 0 and r["gflops"] > 0
     if method.startswith("fsdmp"):  # fsdmp-cl's cpu recipe has 64 Fourier features; fsdmp the paper's 128
         paper = training_step(method, "simple2d", batch=4, repeats=1, compile=False, profile="paper")

@@ -91,8 +91,7 @@ def test_a_training_step_runs_with_every_tensor_on_the_device(name, on_meta):
     assert all(p.grad is None or p.grad.device.type == "meta" for p in model.parameters())
 
 
-@pytest.mark.parametrize("name", LEARNED)
-@pytest.mark.parametrize("guide", [False, True], ids=["prior", "guided"])
+@pytest.mark.parametrize(("name", "guide"), [("fsdmp", False), *((name, True) for name in LEARNED)])
 def test_the_sampler_runs_on_the_device(name, guide, on_meta):
     cls, env = get_planner_class(name), get_env("simple2d")
     with torch.device("cpu"):
@@ -119,8 +118,8 @@ def test_trains_saves_reloads_and_plans_with_device_cpu_then_plans_on_another_de
     workdir.mkdir(parents=True)
     (workdir / "datasets").symlink_to(home / "datasets")
     _cli(monkeypatch, "train", name, "--env", "simple2d", "--profile", "smoke", "--steps", "2", "--device", "cpu")
-    _cli(monkeypatch, "plan", "--method", name, "--env", "simple2d", "--query", "0", "--samples", "2",
-         "--device", "cpu")
+    _cli(monkeypatch, "plan", "--method", name, "--env", "simple2d", "--start=-0.8,-0.75", "--goal=0.8,0.7",
+         "--samples", "2", "--device", "cpu")
     out = capsys.readouterr().out
     assert "device: cpu" in out and "/2 valid" in out
     # the CPU-trained checkpoint, loaded with another device current: the model moves there

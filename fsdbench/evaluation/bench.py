@@ -156,16 +156,21 @@ def checker_section(threads=(1, 2), say=print) -> list[str]:
     return lines + [""]
 
 
+def bench_model(cls, env, batch: int, N: int, profile: str | None = None):
+    """`cls.bench_model` at `profile` for a planner whose architecture depends on the profile (its
+    bench_model takes one), else at the planner's default."""
+    import inspect
+
+    takes = "profile" in inspect.signature(cls.bench_model).parameters
+    return cls.bench_model(env, batch, N, **({"profile": profile} if profile and takes else {}))
+
+
 def checkpoint_step_flops(cls, env, checkpoint: dict) -> int | None:
     """FLOPs of one training step of a checkpoint's model at its training batch and N, from a fresh
     model of the same architecture (`cls.bench_model`); None where that architecture differs (a
     probe's `--set` the bench model does not know)."""
-    import inspect
-
-    kwargs = {"profile": checkpoint["profile"]} if "profile" in inspect.signature(cls.bench_model).parameters \
-        and checkpoint.get("profile") else {}
-    model, batch = cls.bench_model(env, int(checkpoint["train_config"]["batch_size"]), int(checkpoint["train_N"]),
-                                   **kwargs)
+    model, batch = bench_model(cls, env, int(checkpoint["train_config"]["batch_size"]), int(checkpoint["train_N"]),
+                               checkpoint.get("profile"))
     shapes = {k: tuple(v.shape) for k, v in model.state_dict().items()}
     if shapes != {k: tuple(v.shape) for k, v in checkpoint["ema_state_dict"].items()}:
         return None
@@ -190,7 +195,7 @@ def training_step(method: str, env_name: str, batch: int = 128, N: int = 64, rep
     cls = get_planner_class(method)
     if not hasattr(cls, "bench_model"):
         raise UserError(f"{method} has no benchmark model")
-    model, batch_data = cls.bench_model(env, batch, N, **({"profile": profile} if profile else {}))
+    model, batch_data = bench_model(cls, env, batch, N, profile)
     # the planner's own training loss: its collision term included (fsdmp-cl, mpd-cl, ...)
     cfg = TrainConfig(compile=compile, precision=precision, **cls.train_settings(env_name, profile or "cpu"))
     from fsdbench.learned import collision_cost
