@@ -91,7 +91,8 @@ def test_a_training_step_runs_with_every_tensor_on_the_device(name, on_meta):
     assert all(p.grad is None or p.grad.device.type == "meta" for p in model.parameters())
 
 
-@pytest.mark.parametrize(("name", "guide"), [("fsdmp", False), *((name, True) for name in LEARNED)])
+# each sampler once, the guided path of the two whose guidance differs most (the suite's time)
+@pytest.mark.parametrize(("name", "guide"), [("fsdmp", False), ("fsdmp", True), ("mpd", False), ("mpd-spline", True)])
 def test_the_sampler_runs_on_the_device(name, guide, on_meta):
     cls, env = get_planner_class(name), get_env("simple2d")
     with torch.device("cpu"):

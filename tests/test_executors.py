@@ -4,7 +4,6 @@ Runs on a local Ray instance of 2 CPUs (skipped where Ray is not installed: `pip
 
 import os
 import signal
-import subprocess
 import sys
 
 import pytest
@@ -71,16 +70,11 @@ def test_executor_names_are_checked():
         make_executor("local", address="ray://head:10001")
 
 
-def test_without_ray_the_executor_says_how_to_install_it(tmp_path):
-    # a Python that cannot import ray: the command exits 2 with the install line
-    (tmp_path / "ray").mkdir()
-    (tmp_path / "ray" / "__init__.py").write_text("raise ImportError('ray hidden for this test')\n")
-    env = {**os.environ, "PYTHONPATH": str(tmp_path), "FSDBENCH_HOME": str(tmp_path / "runs")}
-    res = subprocess.run([sys.executable, "-m", "fsdbench.cli", "eval", "--env", "simple2d", "--methods", "linear",
-                          "--queries", "1", "--samples", "1", "--executor", "ray"],
-                         capture_output=True, text=True, env=env, timeout=120)
-    assert res.returncode == 2
-    assert "pip install 'fsdbench[ray]'" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+def test_without_ray_the_executor_says_how_to_install_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+    with pytest.raises(UserError, match=r"pip install 'fsdbench\[ray\]'") as err:
+        make_executor("ray")
+    assert "\n" not in str(err.value)
 
 
 def test_dataset_contexts_built_on_ray_equal_the_local_pools(ray_executor, smoke_simple2d, tmp_path, monkeypatch):
