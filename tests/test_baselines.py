@@ -112,7 +112,7 @@ def test_mpd_retrain_cli_train_and_plan(smoke_home, monkeypatch):
     from fsdbench.cli import main
 
     monkeypatch.setattr(sys, "argv", ["fsdbench", "train", "mpd-retrain", "--env", "simple2d", "--profile", "smoke",
-                                      "--steps", "2", "--N", "128"])
+                                      "--steps", "2", "--N", "128", "--device", "cpu"])
     with pytest.raises(SystemExit) as exc:
         main()
     assert exc.value.code == 0

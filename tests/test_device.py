@@ -112,7 +112,8 @@ def _cli(monkeypatch, *args) -> None:
     assert exc.value.code == 0
 
 
-@pytest.mark.parametrize("name", LEARNED)
+# mpd trains through the CLI with --device cpu in test_baselines (mpd-retrain)
+@pytest.mark.parametrize("name", ["fsdmp", "mpd-spline"])
 def test_trains_saves_reloads_and_plans_with_device_cpu_then_plans_on_another_device(
         name, smoke_simple2d, workdir, monkeypatch, capsys):
     home, _ = smoke_simple2d
