@@ -90,25 +90,27 @@ def _placed(x: torch.Tensor, device: torch.device | None) -> torch.Tensor:
     return x if x.device == target else x.to(target)
 
 
+def _source(generator: torch.Generator | None) -> torch.device:
+    """Where a draw is made: the generator's device (the CPU for every generator of fsdbench)."""
+    return generator.device if generator is not None else torch.device("cpu")
+
+
 def randn(size, generator: torch.Generator | None = None, dtype: torch.dtype | None = None,
           device: torch.device | None = None) -> torch.Tensor:
     """torch.randn drawn on the generator's device (the CPU), then moved to `device` (default: `current()`)."""
-    src = generator.device if generator is not None else torch.device("cpu")
-    return _placed(torch.randn(size, generator=generator, dtype=dtype, device=src), device)
+    return _placed(torch.randn(size, generator=generator, dtype=dtype, device=_source(generator)), device)
 
 
 def rand(size, generator: torch.Generator | None = None, dtype: torch.dtype | None = None,
          device: torch.device | None = None) -> torch.Tensor:
     """torch.rand drawn on the generator's device (the CPU), then moved (see `randn`)."""
-    src = generator.device if generator is not None else torch.device("cpu")
-    return _placed(torch.rand(size, generator=generator, dtype=dtype, device=src), device)
+    return _placed(torch.rand(size, generator=generator, dtype=dtype, device=_source(generator)), device)
 
 
 def randint(low: int, high: int, size, generator: torch.Generator | None = None,
             device: torch.device | None = None) -> torch.Tensor:
     """torch.randint drawn on the generator's device (the CPU), then moved (see `randn`)."""
-    src = generator.device if generator is not None else torch.device("cpu")
-    return _placed(torch.randint(low, high, size, generator=generator, device=src), device)
+    return _placed(torch.randint(low, high, size, generator=generator, device=_source(generator)), device)
 
 
 def to_numpy(x: torch.Tensor):

@@ -150,13 +150,16 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True, executor=Non
 _CACHE: dict = {}
 
 
+def _cached(key: tuple, make):
+    if key not in _CACHE:
+        _CACHE[key] = make()
+    return _CACHE[key]
+
+
 def _planner(method: str, env_name: str, seed: int):
     from fsdbench.registry import get_env, make_planner
 
-    key = ("planner", method, env_name, seed)
-    if key not in _CACHE:
-        _CACHE[key] = make_planner(method, get_env(env_name), seed=seed)
-    return _CACHE[key]
+    return _cached(("planner", method, env_name, seed), lambda: make_planner(method, get_env(env_name), seed=seed))
 
 
 def _query_set(spec: EvalSpec, env_name: str, setting: str):
@@ -165,20 +168,16 @@ def _query_set(spec: EvalSpec, env_name: str, setting: str):
     from fsdbench.evaluation import queries as qmod
     from fsdbench.registry import get_env
 
-    key = ("queries", env_name, setting, spec.queries, spec.query_set, spec.stream)
-    if key not in _CACHE:
-        _CACHE[key] = qmod.select(get_env(env_name), setting, spec.queries, spec.query_set, kind=spec.stream)
-    return _CACHE[key]
+    return _cached(("queries", env_name, setting, spec.queries, spec.query_set, spec.stream),
+                   lambda: qmod.select(get_env(env_name), setting, spec.queries, spec.query_set, kind=spec.stream))
 
 
 def _checker(env_name: str, setting: str, checker: str):
     from fsdbench.geometry.validity import ValidityChecker
     from fsdbench.registry import get_env
 
-    key = ("checker", env_name, setting, checker)
-    if key not in _CACHE:
-        _CACHE[key] = ValidityChecker(get_env(env_name), setting, checker=checker)
-    return _CACHE[key]
+    return _cached(("checker", env_name, setting, checker),
+                   lambda: ValidityChecker(get_env(env_name), setting, checker=checker))
 
 
 def _checkpoint_info(planner) -> dict:
