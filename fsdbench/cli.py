@@ -225,6 +225,9 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
             gpmp_clearance: float = typer.Option(None, "--gpmp-clearance",
                                                  help="cutoff of the GPMP hinge only (start/goal and RRT keep "
                                                       "--clearance or the default)"),
+            simplify: bool = typer.Option(None, "--simplify/--no-simplify",
+                                          help="shortcut each RRTConnect path (OMPL simplifyMax) before GPMP "
+                                               "(default: the profile's)"),
             workers: int = typer.Option(1, "--workers", help="processes"),
             shard: str = typer.Option(None, "--shard", help="i/n: build the i-th of n disjoint parts"),
             stats: bool = typer.Option(False, "--stats", help="print statistics of the existing dataset"),
@@ -243,7 +246,8 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
         from fsdbench.registry import get_env
 
         cfg = get_env(name).dataset_config(profile, contexts=contexts, per_context=per_context, seed=seed,
-                                           clearance=clearance, gpmp_clearance=gpmp_clearance)
+                                           clearance=clearance, gpmp_clearance=gpmp_clearance,
+                                           rrt_simplify=simplify)
         root = ds_mod.dataset_dir(name, cfg)
         if not (stats or plot or export):
             ds_mod.build(name, cfg, workers=workers, shard=shard, console=console, executor=run_on)

@@ -113,6 +113,22 @@ def test_clearance_keeps_paths_farther_from_obstacles_and_the_default_key(workdi
     assert np.median(_obstacle_clearance(env, pushed.trajs)) > np.median(_obstacle_clearance(env, near.trajs)) + 0.02
 
 
+def _route_length(trajs: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.diff(trajs, axis=1), axis=-1).sum(axis=1)
+
+
+def test_simplified_paths_are_valid_no_longer_and_keep_the_contexts(smoke_simple2d, workdir):
+    """--simplify (OMPL shortcutting before GPMP): the same start-goal pairs, every path valid, and
+    the routes no longer than the unsimplified dataset's (smoke_simple2d: the same config otherwise)."""
+    raw = ds.load(smoke_simple2d[1])
+    cfg = DatasetConfig.for_env("smoke", "pointmass", contexts=6, per_context=6, rrt_simplify=True)
+    assert ds.config_key(cfg) != ds.config_key(replace(cfg, rrt_simplify=False))
+    short = _check_dataset("simple2d", ds.build("simple2d", cfg, progress=False))
+    for c in range(6):
+        np.testing.assert_array_equal(short.start[short.context == c][0], raw.start[raw.context == c][0])
+    assert _route_length(short.trajs).mean() <= _route_length(raw.trajs).mean()
+
+
 @pytest.mark.parametrize("c", [-0.01, 0.5])
 def test_bad_clearance(c):
     with pytest.raises(UserError, match="clearance"):

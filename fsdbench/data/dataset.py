@@ -46,8 +46,8 @@ def config_key(cfg: DatasetConfig) -> str:
     """Hash of everything that determines a context's content (not the number of contexts)."""
     d = asdict(cfg)
     d.pop("contexts")
-    for key in ("clearance", "gpmp_clearance"):  # added later: datasets built before them keep their key
-        if d[key] is None:
+    for key in ("clearance", "gpmp_clearance", "rrt_simplify"):  # added later: datasets built before
+        if d[key] in (None, False):                                 # them keep their key
             d.pop(key)
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:8]
 
@@ -122,7 +122,7 @@ def generate_context(env_name: str, cfg: DatasetConfig, ctx: int) -> dict:
                             cutoff.segment_valid, cfg.rrt_range)
     inits, rrt_failures, rrt_seconds = [], 0, []
     for _ in range(cfg.per_context):
-        res = rrt.solve(q_start, q_goal, cfg.rrt_max_iterations, cfg.rrt_time_limit)
+        res = rrt.solve(q_start, q_goal, cfg.rrt_max_iterations, cfg.rrt_time_limit, simplify=cfg.rrt_simplify)
         rrt_seconds.append(res.seconds)
         if res.path is None:
             rrt_failures += 1  # as MPD: a failed run starts GPMP from the straight line

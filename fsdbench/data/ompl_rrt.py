@@ -78,8 +78,11 @@ class RRTConnectPlanner:
         self.edge_checks = 0
 
     def solve(self, q_start: np.ndarray, q_goal: np.ndarray, max_iterations: int,
-              time_limit: float) -> RRTResult:
+              time_limit: float, simplify: bool = False) -> RRTResult:
+        """One run; `simplify` applies OMPL's `PathSimplifier.simplifyMax` (shortcutting, vertex
+        reduction, smoothing; every edge re-checked by the same validator) to the found path."""
         from ompl import base as ob
+        from ompl import geometric as og
 
         self.ss.clear()
         start = self.si.allocState()
@@ -98,9 +101,10 @@ class RRTConnectPlanner:
 
         self.edge_checks = 0
         self.ss.solve(ob.PlannerTerminationCondition(stop))
-        seconds = time.perf_counter() - t0
         path = None
         if self.ss.haveExactSolutionPath():
             p = self.ss.getSolutionPath()
+            if simplify:
+                og.PathSimplifier(self.si).simplifyMax(p)
             path = np.array([[p.getState(i)[j] for j in range(self.dof)] for i in range(p.getStateCount())])
-        return RRTResult(path, seconds, count[0], self.edge_checks)
+        return RRTResult(path, time.perf_counter() - t0, count[0], self.edge_checks)

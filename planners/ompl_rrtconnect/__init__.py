@@ -57,8 +57,6 @@ class OMPLRRTConnectPlanner(Planner):
                 "simplify": "simplifyMax", "resample": "polyline"}
 
     def plan(self, problem: Problem, n_samples: int, N: int, guide: bool = False) -> np.ndarray:
-        from ompl import geometric as og
-
         from fsdbench.data.resample import polyline_to_trajectory
 
         self.check_N(N)
@@ -66,13 +64,9 @@ class OMPLRRTConnectPlanner(Planner):
         out, self.sample_seconds, self.found = [], [], []
         for _ in range(n_samples):
             t0 = time.perf_counter()
-            res = rrt.solve(problem.q_start, problem.q_goal, cfg.rrt_max_iterations, cfg.rrt_time_limit)
-            path = np.stack([problem.q_start, problem.q_goal])
-            if res.path is not None:
-                solution = rrt.ss.getSolutionPath()
-                og.PathSimplifier(rrt.si).simplifyMax(solution)
-                path = np.array([[solution.getState(i)[j] for j in range(rrt.dof)]
-                                 for i in range(solution.getStateCount())])
+            res = rrt.solve(problem.q_start, problem.q_goal, cfg.rrt_max_iterations, cfg.rrt_time_limit,
+                            simplify=True)
+            path = np.stack([problem.q_start, problem.q_goal]) if res.path is None else res.path
             traj = polyline_to_trajectory(path, N)
             traj[0], traj[-1] = problem.q_start, problem.q_goal
             out.append(traj)
