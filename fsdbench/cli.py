@@ -401,6 +401,9 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
     cls = get_planner_class(method)
     if not getattr(cls, "learned", False):
         raise UserError(f"planner '{method}' has nothing to train")
+    if getattr(cls, "model_of", None):
+        raise UserError(f"planner '{method}' samples the {cls.model_of} models (a sampler variant); "
+                        f"train {cls.model_of}")
     extra = {}
     if extra_data is not None:
         if "extra_data" not in inspect.signature(cls.train).parameters:

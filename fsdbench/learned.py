@@ -47,10 +47,17 @@ class LearnedPlanner(Planner):
     #: the model-config dataclass whose fields `fsdbench train --set KEY=VALUE` may set, next to the
     #: TrainConfig fields; None: the planner's train() takes no --set
     settable_config: type | None = None
+    #: a sampler variant names the planner whose models it samples (it trains none of its own)
+    model_of: str | None = None
+
+    @classmethod
+    def model_name(cls) -> str:
+        """The planner whose models this one loads: `model_of`, else itself."""
+        return cls.model_of or cls.name
 
     def __init__(self, env, checkpoint: Path | None = None, **options):
         super().__init__(env, **options)
-        self.checkpoint_path = checkpoint or resolve_model_path(self.name, env.name, self.tag_for(options))
+        self.checkpoint_path = checkpoint or resolve_model_path(self.model_name(), env.name, self.tag_for(options))
         self._model = None
         self._ckpt = None
 
@@ -74,7 +81,7 @@ class LearnedPlanner(Planner):
 
     @classmethod
     def train_command(cls, env_name: str, **options) -> str:
-        cmd = f"fsdbench train {cls.name} --env {env_name}"
+        cmd = f"fsdbench train {cls.model_name()} --env {env_name}"
         tag = options.get("model_tag")
         return cmd + (f" with the --set options that make the tag '{tag}'" if tag else "")
 

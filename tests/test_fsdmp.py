@@ -740,6 +740,32 @@ def test_noise_scale_is_a_temperature_from_unbiased_to_deterministic():
     assert planner(env, noise_scale=0.5).settings_id(False) != planner(env).settings_id(False)
 
 
+def test_clamp_x0_keeps_samples_near_the_data_range_and_shares_fsdmp_models():
+    """clamp_x0 (MPD's x̂₀ regulariser): an untrained, wide model's samples leave the training data's
+    per-joint range by far; clamped, they stay within the K-mode projection's ripple of it. A model
+    without a recorded range says so; fsdmp-clamp loads fsdmp's models and trains none of its own."""
+    box = [[-0.5, -0.1], [0.5, 0.25]]  # the range is the endpoints' box: every excursion leaves it
+    model = FunctionSpaceDiffusion(2, asdict(FSDConfig(**SMALL)), [-1.0, -1.0], [1.0, 1.0], scale=[20.0, 20.0],
+                                   data_range=box).eval()
+    assert torch.equal(FunctionSpaceDiffusion(**model.init_args).data_range, model.data_range)
+    q_s, q_g = torch.tensor([box[0]] * 8), torch.tensor([box[1]] * 8)
+    gen = lambda: torch.Generator().manual_seed(5)  # noqa: E731
+    free = ddim_sample(model, q_s, q_g, 64, steps=6, generator=gen())
+    held = ddim_sample(model, q_s, q_g, 64, steps=6, generator=gen(), clamp_x0=True)
+    lo, hi = torch.tensor(box)
+    outside = lambda x: float(torch.clamp(torch.maximum(lo - x, x - hi), min=0).max())  # noqa: E731
+    assert outside(free) > 0.3
+    assert outside(held) < 0.25 * outside(free)
+    with pytest.raises(UserError, match="no training-data range"):
+        ddim_sample(_model(), q_s, q_g, 64, steps=2, clamp_x0=True)
+    clamp = get_planner_class("fsdmp-clamp")
+    assert clamp.model_name() == "fsdmp" and get_planner_class("fsdmp").model_name() == "fsdmp"
+    env = get_env("simple2d")
+    assert clamp(env).checkpoint_path == get_planner_class("fsdmp")(env).checkpoint_path
+    assert clamp(env).settings_id(False) != get_planner_class("fsdmp")(env).settings_id(False)
+    assert "clamp_x0" not in get_planner_class("fsdmp")(env).settings(False)
+
+
 def test_distilled_data_are_valid_guided_samples_and_train_their_own_model(smoke_simple2d, tmp_path, monkeypatch):
     """`fsdbench distill`: every kept path passes the validity checker and ends exactly at its pair;
     with detours_only every pair's straight line is blocked; a block redrawn after its file is lost

@@ -122,7 +122,8 @@ def generate_context(env_name: str, cfg: DatasetConfig, ctx: int) -> dict:
                             cutoff.segment_valid, cfg.rrt_range)
     inits, rrt_failures, rrt_seconds = [], 0, []
     for _ in range(cfg.per_context):
-        res = rrt.solve(q_start, q_goal, cfg.rrt_max_iterations, cfg.rrt_time_limit, simplify=cfg.rrt_simplify)
+        res = rrt.solve(q_start, q_goal, cfg.rrt_max_iterations, cfg.rrt_time_limit,
+                        simplify="shortcut" if cfg.rrt_simplify else None)
         rrt_seconds.append(res.seconds)
         if res.path is None:
             rrt_failures += 1  # as MPD: a failed run starts GPMP from the straight line

@@ -78,9 +78,11 @@ class RRTConnectPlanner:
         self.edge_checks = 0
 
     def solve(self, q_start: np.ndarray, q_goal: np.ndarray, max_iterations: int,
-              time_limit: float, simplify: bool = False) -> RRTResult:
-        """One run; `simplify` applies OMPL's `PathSimplifier.simplifyMax` (shortcutting, vertex
-        reduction, smoothing; every edge re-checked by the same validator) to the found path."""
+              time_limit: float, simplify: str | None = None) -> RRTResult:
+        """One run; `simplify` post-processes the found path with OMPL's `PathSimplifier`, every
+        new edge checked by the same validator: "shortcut" (`reduceVertices`, then `partialShortcutPath`:
+        the path pulled taut within its corridor) or "max" (`simplifyMax`: those until no gain, then
+        B-spline smoothing; about 20× the time on the Panda)."""
         from ompl import base as ob
         from ompl import geometric as og
 
@@ -104,7 +106,13 @@ class RRTConnectPlanner:
         path = None
         if self.ss.haveExactSolutionPath():
             p = self.ss.getSolutionPath()
-            if simplify:
+            if simplify == "shortcut":
+                simplifier = og.PathSimplifier(self.si)
+                simplifier.reduceVertices(p)
+                simplifier.partialShortcutPath(p)
+            elif simplify == "max":
                 og.PathSimplifier(self.si).simplifyMax(p)
+            elif simplify is not None:
+                raise ValueError(f"simplify must be None, 'shortcut' or 'max', got {simplify!r}")
             path = np.array([[p.getState(i)[j] for j in range(self.dof)] for i in range(p.getStateCount())])
         return RRTResult(path, time.perf_counter() - t0, count[0], self.edge_checks)

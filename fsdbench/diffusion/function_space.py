@@ -137,13 +137,17 @@ class FunctionSpaceDiffusion(nn.Module):
 
     def __init__(self, dof: int, config: dict, q_lower: list[float], q_upper: list[float],
                  scale: list[float] | None = None, train_N: int = 64, obstacles: dict | None = None,
-                 robot: str | None = None):
+                 robot: str | None = None, data_range: list[list[float]] | None = None):
         super().__init__()
         config = {**config, "clearance_scales": tuple(config.get("clearance_scales", ()))}
         self.init_args = dict(dof=dof, config=dict(config), q_lower=list(q_lower), q_upper=list(q_upper),
                               scale=None if scale is None else list(scale), train_N=train_N, obstacles=obstacles)
-        if robot is not None:  # only when given, so that earlier checkpoints' init_args still match
+        # only when given, so that earlier checkpoints' init_args still match
+        if robot is not None:
             self.init_args["robot"] = robot
+        if data_range is not None:  # the training data's per-joint [min, max], for `clamp_to_data`
+            self.init_args["data_range"] = [list(map(float, r)) for r in data_range]
+        self.data_range = None if data_range is None else torch.tensor(data_range, dtype=torch.float32)
         self.cfg = FSDConfig(**config)
         self._robot = None  # one robot model for the features that need its geometry
         if self.cfg.needs_robot:
@@ -236,6 +240,19 @@ class FunctionSpaceDiffusion(nn.Module):
     def to_trajectory(self, b: torch.Tensor, q_s: torch.Tensor, q_g: torch.Tensor, N: int) -> torch.Tensor:
         """Normalised coefficients [B, K, C] → trajectories [B, N, C] with exact endpoints."""
         return spectral.from_zero_end(spectral.dst_synth(b * self.scale, N), q_s, q_g)
+
+    def clamp_to_data(self, b: torch.Tensor, q_s: torch.Tensor, q_g: torch.Tensor) -> torch.Tensor:
+        """MPD's x̂₀ regulariser in function space: the path of coefficients b [B, K, C] on the
+        training grid, clamped per joint to the training data's range (widened to hold the endpoints),
+        projected back on the K modes."""
+        if self.data_range is None:
+            raise UserError("this model records no training-data range (trained before `clamp_x0` existed); "
+                            "retrain it to sample with clamp_x0")
+        lo, hi = self.data_range.to(b.device)
+        lo = torch.minimum(lo, torch.minimum(q_s, q_g))[:, None]
+        hi = torch.maximum(hi, torch.maximum(q_s, q_g))[:, None]
+        x = self.to_trajectory(b, q_s, q_g, self.train_N)
+        return self.to_coeffs(torch.minimum(torch.maximum(x, lo), hi), q_s, q_g)
 
     def normalise_q(self, q):
         return to_unit(q, self.q_lo, self.q_hi)

@@ -28,7 +28,8 @@ def _guide(model, b0, q_s, q_g, N: int, cost: TrajectoryCost, cfg: GuideConfig, 
 def ddim_sample(model, q_s: torch.Tensor, q_g: torch.Tensor, N: int, steps: int = 25, eta: float = 0.0,
                 cost: TrajectoryCost | None = None, guide: GuideConfig | None = None,
                 generator: torch.Generator | None = None, rho: float = 1.0,
-                start: tuple[torch.Tensor, int] | None = None, noise_scale: float = 1.0) -> torch.Tensor:
+                start: tuple[torch.Tensor, int] | None = None, noise_scale: float = 1.0,
+                clamp_x0: bool = False) -> torch.Tensor:
     """Samples [B, N, dof] for conditions q_s, q_g [B, dof]; endpoints exact.
 
     Step t → s (per mode k): b_s = √α_k(s) b̂₀ + √(1−α_k(s)) (√(1−η²) ξ̂ + η z), z ~ N(0, F⁻¹C).
@@ -44,6 +45,8 @@ def ddim_sample(model, q_s: torch.Tensor, q_g: torch.Tensor, N: int, steps: int 
     along the chain samples lose validity).
     `noise_scale` multiplies z (a sampling temperature; 1 samples the learned distribution, 0 makes the
     chain deterministic, every sample the same path).
+    `clamp_x0` keeps every b̂₀ inside the training data's per-joint range (`clamp_to_data`), as MPD
+    clamps x̂₀ to [−1, 1] of its min–max normalisation.
     """
     B, C = q_s.shape
     K = model.cfg.modes
@@ -59,6 +62,8 @@ def ddim_sample(model, q_s: torch.Tensor, q_g: torch.Tensor, N: int, steps: int 
     for i in range(first, steps):
         t, s = ts[i], ts[i + 1]
         b0, xi = model.predict(b, t.expand(B), q_s, q_g, N)
+        if clamp_x0:
+            b0 = model.clamp_to_data(b0, q_s, q_g)
         if cost is not None and guide is not None and i >= guided_from:
             b0 = _guide(model, b0, q_s, q_g, N, cost, guide, guide.inner_steps)
         if i == steps - 1:

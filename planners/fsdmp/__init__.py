@@ -43,6 +43,7 @@ class FSDMPPlanner(LearnedPlanner):
     eta = recipes.SAMPLER["eta"].value
     rho = recipes.SAMPLER["rho"].value
     noise_scale = recipes.SAMPLER["noise_scale"].value
+    clamp_x0 = recipes.SAMPLER["clamp_x0"].value
 
     @classmethod
     def recipe(cls, env_name: str | None, profile: str | None) -> recipes.Recipe:
@@ -67,14 +68,17 @@ class FSDMPPlanner(LearnedPlanner):
                                        **cls.model_overrides, **overrides})
 
     @staticmethod
-    def new_model(env, cfg: FSDConfig, N: int, scale: list[float] | None = None):
-        """A freshly initialised FunctionSpaceDiffusion for `env` (training and `fsdbench bench`)."""
+    def new_model(env, cfg: FSDConfig, N: int, scale: list[float] | None = None,
+                  data_range: list[list[float]] | None = None):
+        """A freshly initialised FunctionSpaceDiffusion for `env` (training and `fsdbench bench`);
+        `data_range`: the training paths' per-joint [min, max] (what `clamp_x0` clamps to)."""
         from fsdbench.diffusion.function_space import FunctionSpaceDiffusion
 
         model = FunctionSpaceDiffusion(env.robot.dof, asdict(cfg), env.robot.q_lower.tolist(),
                                        env.robot.q_upper.tolist(), scale, train_N=N,
                                        obstacles=training_obstacles(env) if cfg.clearance_scales else None,
-                                       robot=env.robot_name if cfg.needs_robot else None)
+                                       robot=env.robot_name if cfg.needs_robot else None,
+                                       data_range=data_range)
         return model
 
     @classmethod
@@ -100,14 +104,15 @@ class FSDMPPlanner(LearnedPlanner):
         """The DDIM sampler's keyword arguments: the class defaults, overridden by the planner's options."""
         return {"steps": int(self.options.get("steps", self.ddim_steps)),
                 "eta": float(self.options.get("eta", self.eta)), "rho": float(self.options.get("rho", self.rho)),
-                "noise_scale": float(self.options.get("noise_scale", self.noise_scale))}
+                "noise_scale": float(self.options.get("noise_scale", self.noise_scale)),
+                "clamp_x0": bool(self.options.get("clamp_x0", self.clamp_x0))}
 
     def settings(self, guide: bool) -> dict:
         out = {**super().settings(guide), **self.sampler_options()}
         if guide:
             out["guide"] = self.without_later_defaults(asdict(self.guide_config()), GuideConfig.LATER_FIELDS)
         # the values that reproduce the sampler from before each option existed
-        return self.without_later_defaults(out, {"rho": 1.0, "noise_scale": 1.0})
+        return self.without_later_defaults(out, {"rho": 1.0, "noise_scale": 1.0, "clamp_x0": False})
 
     def sample(self, problem: Problem, n_samples: int, N: int, guide: bool = False):
         from fsdbench.diffusion.guidance import TrajectoryCost
@@ -152,7 +157,7 @@ class FSDMPPlanner(LearnedPlanner):
         b_raw = spectral.dst_coeffs(spectral.zero_end(x, q_s, q_g), cfg.modes)
         scale = FunctionSpaceDiffusion.fit_scale(b_raw, prior)
         torch.manual_seed(tcfg.seed)  # the initial weights depend on the seed only
-        model = cls.new_model(env, cfg, N, scale.tolist())
+        model = cls.new_model(env, cfg, N, scale.tolist(), [x.amin(dim=(0, 1)).tolist(), x.amax(dim=(0, 1)).tolist()])
         full = {"b0": b_raw / scale, "q_s": q_s, "q_g": q_g}
         train_data, val_data = split_train_val(full, data.context, tcfg.seed)
         augmentation = recipes.AUGMENTATION.get(env.robot_name)
@@ -196,6 +201,14 @@ class FSDMPCLPlanner(FSDMPPlanner):
     name = "fsdmp-cl"
     description = "Extension: FSD-MP trained with a collision hinge on x̂₀ added to the paper's loss"
     model_overrides = {"collision_loss": 10.0}
+
+
+class FSDMPClampPlanner(FSDMPPlanner):
+    table_block = "probe"
+    name = "fsdmp-clamp"
+    description = "Sampler option: fsdmp's models with x̂₀ clamped to the training data's range (MPD's)"
+    model_of = "fsdmp"
+    clamp_x0 = True
 
 
 class FSDMPFNOPlanner(FSDMPPlanner):

@@ -43,6 +43,8 @@ SAMPLER = {
     "rho": Default(1.0, "time spacing ρ = 2, 3 gave no consistent gain beyond the noise", "fsdmp-sampler"),
     "noise_scale": Default(1.0, "a lower temperature buys validity by losing diversity: a trade, kept off",
                            "fsdmp-sampler"),
+    "clamp_x0": Default(False, "MPD's x̂₀ clamp to the data range: an option, measured on spheres3d",
+                        "fsdmp-sampler"),
 }
 
 #: FSDConfig defaults per robot (every variant and profile)

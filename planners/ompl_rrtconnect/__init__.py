@@ -65,7 +65,7 @@ class OMPLRRTConnectPlanner(Planner):
         for _ in range(n_samples):
             t0 = time.perf_counter()
             res = rrt.solve(problem.q_start, problem.q_goal, cfg.rrt_max_iterations, cfg.rrt_time_limit,
-                            simplify=True)
+                            simplify="max")
             path = np.stack([problem.q_start, problem.q_goal]) if res.path is None else res.path
             traj = polyline_to_trajectory(path, N)
             traj[0], traj[-1] = problem.q_start, problem.q_goal
