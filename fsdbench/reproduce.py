@@ -21,10 +21,11 @@ class ReproduceProfile:
     samples: int
     Ns: tuple[int, ...]
     ablation_Ns: tuple[int, ...]
+    figure_samples: int = 20  # per panel of the cross-resolution figure
 
 
 PROFILES = {
-    "smoke": ReproduceProfile(queries=3, samples=8, Ns=(64, 1024), ablation_Ns=(32, 64, 256)),
+    "smoke": ReproduceProfile(queries=3, samples=8, Ns=(64, 1024), ablation_Ns=(32, 64, 256), figure_samples=4),
     "cpu": ReproduceProfile(queries=50, samples=100, Ns=(64, 1024), ablation_Ns=(32, 64, 256, 512, 1024)),
     "paper": ReproduceProfile(queries=120, samples=100, Ns=(64, 1024), ablation_Ns=(32, 64, 256, 512, 1024)),
 }
@@ -125,7 +126,7 @@ def _finish(store, out: Path, envs, stage, stages, profile, prof, home, from_shi
         for fmt, ext in (("md", "md"), ("csv", "csv"), ("latex", "tex")):
             (out / f"table_{which}.{ext}").write_text(render(rows, which, fmt, note=note))
     console.print(render(rows, "benchmark", "md", note=note))
-    stage("figures", lambda: figures(rows, envs, out / "figures", console),
+    stage("figures", lambda: figures(rows, envs, out / "figures", console, prof.figure_samples),
           f"fsdbench plot ablation --env ENV --store {out / 'per_query.csv'}; fsdbench plot cross-resolution --env ENV")
     _write_readme(home, profile, envs, stages, git_commit(), prof, out, from_shipped)
 
@@ -246,7 +247,7 @@ def _write_readme(home: Path, profile: str, envs, stages, commit, prof, out: Pat
     (home / "stages.json").write_text(json.dumps(stages, indent=2))
 
 
-def figures(rows, envs: list[str], out: Path, console) -> None:
+def figures(rows, envs: list[str], out: Path, console, samples: int = 20) -> None:
     """The released figures that need no training log: Table II against N per ablation environment,
     and the cross-resolution figure of every point-mass environment's fsdmp model."""
     from fsdbench.evaluation import plots, queries
@@ -268,5 +269,5 @@ def figures(rows, envs: list[str], out: Path, console) -> None:
                 console.print(f"[yellow]note:[/] no cross-resolution figure for {env_name}: {exc}")
                 continue
             s, g = queries.load(env, "eval", 1)
-            plots.cross_resolution_figure(planner, env, "extra", s[0], g[0]).savefig(
+            plots.cross_resolution_figure(planner, env, "extra", s[0], g[0], samples=samples).savefig(
                 out / f"cross_resolution_{env_name}.png", dpi=110)

@@ -244,7 +244,7 @@ def test_tables_from_hand_made_store():
 
 
 def test_reproduce_smoke_end_to_end_then_table_finds_its_store(workdir, tmp_path):
-    """A smoke `reproduce` on simple2d (two of its planners, for time): dataset, training,
+    """A smoke `reproduce` on simple2d (one learned planner and the straight line, for time): dataset, training,
     evaluation, tables with the paper's layout, figures; then `fsdbench table` with no --store
     reads that run's store and says so: its Table I lists the paper's five methods in every
     environment, and its CSV has the rows of the planners that ran."""
@@ -256,7 +256,7 @@ def test_reproduce_smoke_end_to_end_then_table_finds_its_store(workdir, tmp_path
     from fsdbench.evaluation.tables import BENCH_METHODS, ENV_TITLES, METHOD_TITLES
 
     out = tmp_path / "results"
-    reproduce.run("smoke", ["simple2d"], out, Console(quiet=True), methods=["fsdmp", "mpd"], workers=2)
+    reproduce.run("smoke", ["simple2d"], out, Console(quiet=True), methods=["fsdmp", "linear"], workers=2)
     md = (out / "table_benchmark.md").read_text()
     header = [line for line in md.splitlines() if line.startswith("| Env |")][0]
     for col in ("Train N=64 Succ.", "Train N=64 Valid", "Train N=1024 Valid", "Extra N=64 Succ.", "Extra N=1024 Valid"):
@@ -265,8 +265,7 @@ def test_reproduce_smoke_end_to_end_then_table_finds_its_store(workdir, tmp_path
         for m in BENCH_METHODS:
             assert f"| {env} | {METHOD_TITLES[m]} |" in md
     rows = pd.read_csv(out / "per_query.csv")
-    assert set(rows.method) == {"fsdmp", "mpd"}
-    assert set(rows[rows.method == "mpd"].N) == {64}  # MPD is refused at N=1024 ("--" in the table)
+    assert set(rows.method) == {"fsdmp", "linear"}
     home = workdir / "reproduce" / "smoke"
     assert (home / "README.md").read_text().count("fsdbench ") >= 3
     assert (out / "figures" / "cross_resolution_simple2d.png").stat().st_size > 0
@@ -275,7 +274,7 @@ def test_reproduce_smoke_end_to_end_then_table_finds_its_store(workdir, tmp_path
     assert res.exit_code == 0, res.output
     assert f"store: {(home / 'store').resolve()}" in res.output
     table = pd.read_csv(csv)
-    assert set(table[table.env == "simple2d"].method) == {"fsdmp", "mpd"}
+    assert set(table[table.env == "simple2d"].method) == {"fsdmp", "linear"}
     again = CliRunner().invoke(app, ["table", "--which", "benchmark", "--profile", "smoke"])
     assert again.exit_code == 0 and f"store: {(home / 'store').resolve()}" in again.output
     for m in BENCH_METHODS:

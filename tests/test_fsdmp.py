@@ -221,7 +221,7 @@ def test_a_killed_training_resumes_from_its_timed_checkpoint(tmp_path, monkeypat
             "q_g": torch.rand(48, 2, generator=g) - 0.5}
     val = {k: v[:8] for k, v in data.items()}
     cfg = training.TrainConfig(steps=12, batch_size=8, warmup=2, ema_warmup=2, val_every=1,
-                               checkpoint_every=1000, checkpoint_seconds=0.0)
+                               checkpoint_every=1000, checkpoint_seconds=0.0, compile=False)
     meta = {"dataset_id": "synthetic"}
 
     def fresh():
@@ -837,7 +837,8 @@ def test_a_resume_under_another_step_count_says_its_schedule_changes(tmp_path):
     g = torch.Generator().manual_seed(0)
     data = {"b0": torch.randn(32, 8, 2, generator=g) * 0.3, "q_s": torch.rand(32, 2, generator=g) - 0.5,
             "q_g": torch.rand(32, 2, generator=g) - 0.5}
-    cfg = training.TrainConfig(steps=4, batch_size=8, warmup=1, ema_warmup=1, val_every=2, checkpoint_every=2)
+    cfg = training.TrainConfig(steps=4, batch_size=8, warmup=1, ema_warmup=1, val_every=2, checkpoint_every=2,
+                               compile=False)
     meta = {"dataset_id": "synthetic"}
     training.train(_model(), data, data, cfg, tmp_path, meta, progress=False)
     out = io.StringIO()
