@@ -226,7 +226,7 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
                                                  help="cutoff of the GPMP hinge only (start/goal and RRT keep "
                                                       "--clearance or the default)"),
             simplify: bool = typer.Option(None, "--simplify/--no-simplify",
-                                          help="shortcut each RRTConnect path (OMPL simplifyMax) before GPMP "
+                                          help="shortcut each RRTConnect path (OMPL reduceVertices, partialShortcutPath) before GPMP "
                                                "(default: the profile's)"),
             workers: int = typer.Option(1, "--workers", help="processes"),
             shard: str = typer.Option(None, "--shard", help="i/n: build the i-th of n disjoint parts"),
@@ -450,6 +450,27 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
         path = cls.train(name, profile=profile, steps=steps, N=N, console=console, eval_every=eval_every,
                          dataset_profile=dataset_profile, seed=seed, contexts=contexts, **extra)
         console.print(f"checkpoint: {path}")
+
+
+@app.command()
+def tune(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"),
+         env: str = typer.Option(..., "--env"),
+         profile: str = typer.Option("cpu", "--profile", help="smoke | cpu | paper"),
+         steps: int = typer.Option(None, "--steps", help="the budget of every setting, in steps"),
+         budget_tflop: float = typer.Option(None, "--budget-tflop", help="the budget of every setting, in TFLOP"),
+         queries: int = typer.Option(20, "--queries", help="validation queries per setting"),
+         samples: int = typer.Option(20, "--samples", help="samples per query"),
+         workdir: Path = WorkdirOpt):
+    """Train every setting of the planner's tuning grid at one budget and score it on the validation
+    queries (valid rate at N=64, prior only); re-running resumes. Writes <workdir>/tuning/*.csv."""
+    _set_workdir(workdir)
+    from fsdbench.config import check_profile
+    from fsdbench.registry import get_env
+    from fsdbench.tuning import tune as run_tuning
+
+    check_profile(profile)
+    get_env(env)
+    run_tuning(method, env, profile, steps, budget_tflop, queries, samples, console=_console())
 
 
 @app.command()

@@ -103,7 +103,7 @@ class DatasetConfig:
     # so the contexts stay those of the evaluation queries (which may start close to an obstacle)
     # while the soft hinge still pushes paths out wherever the free space allows.
     gpmp_clearance: float | None = None
-    # OMPL's shortcutting (reduceVertices, shortcutPath) of each RRTConnect path before GPMP,
+    # OMPL's shortcutting (reduceVertices, partialShortcutPath) of each RRTConnect path before GPMP,
     # as the MPD-Splines data pipeline does (mpd-splines-reference §4; docs/decisions.md:
     # expert-datasets). Off: MPD's pipeline, which has no shortcutting.
     rrt_simplify: bool = False

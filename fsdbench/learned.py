@@ -47,6 +47,9 @@ class LearnedPlanner(Planner):
     #: the model-config dataclass whose fields `fsdbench train --set KEY=VALUE` may set, next to the
     #: TrainConfig fields; None: the planner's train() takes no --set
     settable_config: type | None = None
+    #: `fsdbench tune`'s grid: `--set` keys and their values, at most 6 combinations; the same effort
+    #: for every planner (docs/decisions.md: tuning-protocol). Empty: not tunable.
+    tuning_grid: dict[str, tuple] = {}
     #: a sampler variant names the planner whose models it samples (it trains none of its own)
     model_of: str | None = None
 

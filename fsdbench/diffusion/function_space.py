@@ -147,7 +147,8 @@ class FunctionSpaceDiffusion(nn.Module):
             self.init_args["robot"] = robot
         if data_range is not None:  # the training data's per-joint [min, max], for `clamp_to_data`
             self.init_args["data_range"] = [list(map(float, r)) for r in data_range]
-        self.data_range = None if data_range is None else torch.tensor(data_range, dtype=torch.float32)
+        self.register_buffer("data_range", None if data_range is None else torch.tensor(data_range, dtype=torch.float32),
+                             persistent=False)  # rebuilt from init_args: earlier state dicts stay loadable
         self.cfg = FSDConfig(**config)
         self._robot = None  # one robot model for the features that need its geometry
         if self.cfg.needs_robot:
@@ -248,7 +249,7 @@ class FunctionSpaceDiffusion(nn.Module):
         if self.data_range is None:
             raise UserError("this model records no training-data range (trained before `clamp_x0` existed); "
                             "retrain it to sample with clamp_x0")
-        lo, hi = self.data_range.to(b.device)
+        lo, hi = self.data_range
         lo = torch.minimum(lo, torch.minimum(q_s, q_g))[:, None]
         hi = torch.maximum(hi, torch.maximum(q_s, q_g))[:, None]
         x = self.to_trajectory(b, q_s, q_g, self.train_N)

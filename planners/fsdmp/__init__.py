@@ -44,6 +44,7 @@ class FSDMPPlanner(LearnedPlanner):
     rho = recipes.SAMPLER["rho"].value
     noise_scale = recipes.SAMPLER["noise_scale"].value
     clamp_x0 = recipes.SAMPLER["clamp_x0"].value
+    tuning_grid = {"lr": (3e-4, 1e-3), "width": (64, 128, 256)}
 
     @classmethod
     def recipe(cls, env_name: str | None, profile: str | None) -> recipes.Recipe:

@@ -27,6 +27,7 @@ summed and subtracted in normalised space, hard conditions re-applied.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -80,6 +81,15 @@ def _nearest_supported(N: int) -> list[int]:
 
 
 # ---- the model -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class MPDNetConfig:
+    """The U-Net's sizes that `fsdbench train mpd --set KEY=VALUE` may change (the depth follows N)."""
+
+    base: int = 32
+    kernel: int = 5
+    emb_dim: int = 32
+
+
 class MPDDiffusion(nn.Module):
     """ε-prediction DDPM over normalised states [B, H, 2·dof] with a temporal U-Net.
 
@@ -279,6 +289,8 @@ class MPDPlanner(LearnedPlanner):
                           max_grad_norm=1.0)
     noise_std = 0.5
     n_extra = 5
+    settable_config = MPDNetConfig
+    tuning_grid = {"lr": (3e-4, 1e-3), "base": (16, 32, 64)}
 
     def check_N(self, N: int) -> None:
         if N != MPD_N:
@@ -342,7 +354,8 @@ class MPDPlanner(LearnedPlanner):
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = MPD_N,
               console=None, progress: bool = True, eval_every: int | None = None,
               dataset_profile: str | None = None, seed: int | None = None,
-              contexts: int | None = None, train_overrides: dict | None = None, **model_overrides):
+              contexts: int | None = None, train_overrides: dict | None = None, tag: str = "",
+              **model_overrides):
         from fsdbench.data.resample import resample
         from fsdbench.diffusion.training import train
         from fsdbench.registry import get_env
@@ -372,7 +385,7 @@ class MPDPlanner(LearnedPlanner):
         train_data, val_data = split_train_val({"x0": x0}, data.context, tcfg.seed)
         meta = training_meta(cls.name, env_name, data, N, profile, name=f"{cls.name} {env_name} N={N}")
         hook = _horizon_hook(cls, env, N) if tcfg.eval_every else None
-        out_dir = model_dir(cls.name, env_name, cls.tag_for({"N": N}))
+        out_dir = model_dir(cls.name, env_name, tag or cls.tag_for({"N": N}))
         if console:
             console.print(f"{cls.name} on {env_name} at N={N}: {len(train_data['x0'])} train / "
                           f"{len(val_data['x0'])} val trajectories from {data.id}; U-Net mults {mults}, "
@@ -395,6 +408,8 @@ class MPDRetrainPlanner(MPDPlanner):
     supported_N = None
     default_N = 1024
     takes_model_tag = False  # its model directories are tagged by N
+    settable_config = None
+    tuning_grid = {}
     model_per_N = True
 
     def __init__(self, env, checkpoint=None, **options):

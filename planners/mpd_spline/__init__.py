@@ -27,6 +27,7 @@ An output at resolution N is the spline evaluated at N uniform phase points.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -80,6 +81,19 @@ def ddim_timesteps(total: int, steps: int, skip: str = "quadratic") -> list[tupl
 
 #: the reference's training steps per robot, the paper profile's (mpd-splines-reference.md §3)
 REFERENCE_STEPS = {"pointmass": 2_000_000, "panda": 3_000_000}
+
+
+@dataclass(frozen=True)
+class MPDSplineNetConfig:
+    """The network's sizes that `fsdbench train mpd-spline --set KEY=VALUE` may change; unset, each
+    keeps its per-robot default (`MPDSplinePlanner.architecture`, `default_control_points`)."""
+
+    base: int = 32
+    kernel: int = 5
+    emb_dim: int = 32
+    ctx_layers: int = 1
+    ctx_width: int = 32
+    n_control_points: int = 22
 
 
 class MPDSplineDiffusion(nn.Module):
@@ -255,6 +269,8 @@ class MPDSplinePlanner(LearnedPlanner):
     description = "MPD-Spline: DDIM over degree-5 B-spline control points (continuous; evaluated at any N)"
     supported_N = None
     ddim_steps, eta = 15, 0.5
+    settable_config = MPDSplineNetConfig
+    tuning_grid = {"lr": (3e-4, 1e-3), "base": (16, 32, 64)}
 
     def guide_defaults(self) -> dict:
         panda = self.env.robot_name == "panda"
@@ -304,7 +320,8 @@ class MPDSplinePlanner(LearnedPlanner):
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = 64,
               console=None, progress: bool = True, eval_every: int | None = None,
               dataset_profile: str | None = None, seed: int | None = None,
-              contexts: int | None = None, train_overrides: dict | None = None, **model_overrides):
+              contexts: int | None = None, train_overrides: dict | None = None, tag: str = "",
+              **model_overrides):
         from fsdbench.diffusion.training import TrainConfig, train
         from fsdbench.registry import get_env
         from fsdbench.runtime import torch_setup
@@ -334,7 +351,7 @@ class MPDSplinePlanner(LearnedPlanner):
         train_data, val_data = split_train_val({"cp0": cp0, "ctx": ctx}, data.context, tcfg.seed)
         meta = training_meta(cls.name, env_name, data, int(N), profile, control_points=n_learn + 6, desired_control_points=desired, fit_rms=fit_rms, fit_max_abs=fit_max)
         hook = curve_hook(cls, env, tcfg)
-        out_dir = model_dir(cls.name, env_name)
+        out_dir = model_dir(cls.name, env_name, tag)
         if console:
             console.print(f"{cls.name} on {env_name}: {n_learn + 6} control points ({n_learn} learnable, degree "
                           f"{DEGREE}); least-squares fit RMS {fit_rms:.2e} (max {fit_max:.2e}) on {len(trajs)} "

@@ -1,0 +1,135 @@
+"""`fsdbench tune`: the equal-tuning protocol of the fair comparison.
+
+Every learned planner declares a small grid (`LearnedPlanner.tuning_grid`: `--set` keys and their
+values, at most `MAX_SETTINGS` combinations). Each combination trains a probe model at one budget
+(`--steps` or `--budget-tflop`, the same for every planner of an environment), and is scored by the
+prior-only valid rate at N=64 on the fixed validation queries (the `val` stream; never the
+evaluation queries). The grids and the protocol are docs/decisions.md: tuning-protocol.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from pathlib import Path
+
+from fsdbench.errors import UserError
+
+#: the most settings a planner's grid may hold (the same tuning effort for every planner)
+MAX_SETTINGS = 6
+TUNE_N = 64
+
+
+def grid_settings(grid: dict[str, tuple]) -> list[list[str]]:
+    """Every combination of a grid as `--set` pairs, keys in sorted order:
+    {"lr": (1e-3,), "width": (64, 128)} → [["lr=0.001", "width=64"], ["lr=0.001", "width=128"]]."""
+    keys = sorted(grid)
+    return [[f"{k}={v}" for k, v in zip(keys, combo, strict=True)]
+            for combo in itertools.product(*(grid[k] for k in keys))]
+
+
+def planner_grid(cls) -> list[list[str]]:
+    """The planner's tuning settings; a UserError for a planner without a grid."""
+    from fsdbench.registry import get_planner_class, planner_names
+
+    grid = getattr(cls, "tuning_grid", None)
+    if not grid:
+        takers = [n for n in planner_names() if getattr(get_planner_class(n), "tuning_grid", None)
+                  and not getattr(get_planner_class(n), "model_of", None)]
+        raise UserError(f"planner '{cls.name}' has no tuning grid; planners that do: {', '.join(takers)}")
+    settings = grid_settings(grid)
+    if len(settings) > MAX_SETTINGS:  # a plugin's mistake, not the user's
+        raise ValueError(f"{cls.name}.tuning_grid has {len(settings)} settings; at most {MAX_SETTINGS}")
+    return settings
+
+
+def budget_label(steps: int | None, budget_tflop: float | None) -> str:
+    if (steps is None) == (budget_tflop is None):
+        raise UserError("tune needs one budget for every setting: give --steps S or --budget-tflop B")
+    if steps is not None and steps < 1 or budget_tflop is not None and budget_tflop <= 0:
+        raise UserError("--steps and --budget-tflop must be positive")
+    return f"{steps}steps" if steps is not None else f"{budget_tflop:g}tflop"
+
+
+def probe_tag(pairs: list[str], budget: str) -> str:
+    """The model tag of one grid setting at one budget: `tune-<budget>-<settings>`."""
+    from fsdbench.config import settings_tag
+
+    return f"tune-{budget}-{settings_tag(pairs).removeprefix('set-')}"
+
+
+def tune(method: str, env_name: str, profile: str = "cpu", steps: int | None = None,
+         budget_tflop: float | None = None, queries: int = 20, samples: int = 20, console=None,
+         progress: bool = True) -> Path:
+    """Train and score every setting of the planner's grid (each resumes where it stopped, and
+    finished evaluations are reused); writes <workdir>/tuning/<method>-<env>-<budget>.csv, one row
+    per setting, and returns its path. The best setting is the one with the highest valid rate."""
+    import pandas as pd
+
+    from fsdbench.config import parse_settings
+    from fsdbench.diffusion.checkpoint import load_checkpoint
+    from fsdbench.diffusion.training import TrainConfig
+    from fsdbench.evaluation import queries as qmod
+    from fsdbench.evaluation.runner import EvalSpec, run
+    from fsdbench.evaluation.store import ResultStore
+    from fsdbench.registry import get_env, get_planner_class, make_planner
+    from fsdbench.runtime import workdir
+
+    cls = get_planner_class(method)
+    if not getattr(cls, "learned", False) or getattr(cls, "model_of", None):
+        raise UserError(f"planner '{method}' trains no model of its own: nothing to tune")
+    settings = planner_grid(cls)
+    budget = budget_label(steps, budget_tflop)
+    if queries < 1 or samples < 1:
+        raise UserError("--queries and --samples must be at least 1")
+    env = get_env(env_name)
+    store = ResultStore(workdir() / "store-val")
+    index = set(qmod.select(env, "train", queries, kind="val")[0].tolist())
+    rows = []
+    for i, pairs in enumerate(settings, 1):
+        model_over, train_over = parse_settings(pairs, cls.settable_config, TrainConfig)
+        if budget_tflop is not None:
+            train_over["budget_tflop"] = budget_tflop
+        tag = probe_tag(pairs, budget)
+        if console:
+            console.print(f"[bold]setting {i}/{len(settings)}[/]: {' '.join(pairs)} ({budget}) -> {method}@{tag}")
+        t0 = time.perf_counter()
+        path = cls.train(env_name, profile=profile, steps=steps, console=console, progress=progress,
+                         train_overrides=train_over, tag=tag, **model_over)
+        train_seconds = time.perf_counter() - t0
+        spec = EvalSpec([env_name], [f"{method}@{tag}"], ["train"], [TUNE_N], queries, samples, profile=profile,
+                        stream="val")
+        run(spec, store, console=console, progress=progress)
+        ck = load_checkpoint(path)
+        ck_id = make_planner(f"{method}@{tag}", env).checkpoint_info["checkpoint_id"]
+        got = store.rows()
+        got = got[(got.method == f"{method}@{tag}") & (got.env == env_name) & (got.setting == "train")
+                  & (got.N == TUNE_N) & (got.checkpoint_id == ck_id) & got["query"].isin(index)]
+        rows.append({"method": method, "env": env_name, "setting": " ".join(pairs), "tag": tag, "budget": budget,
+                     "steps": ck["step"], "train_tflop": ck.get("train_flops", 0) / 1e12,
+                     "train_minutes": ck.get("train_seconds", train_seconds) / 60,
+                     "valid": got["valid"].mean(), "success": got["success"].mean(),
+                     "queries": len(got), "samples": samples, "checkpoint_id": ck_id})
+    table = pd.DataFrame(rows)
+    out = workdir() / "tuning" / f"{method}-{env_name}-{budget}.csv"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out, index=False)
+    if console:
+        print_tuning(table, console)
+        console.print(f"wrote {out}")
+    return out
+
+
+def print_tuning(table, console) -> None:
+    """The grid's scores, best first, the best one marked."""
+    from rich.table import Table
+
+    t = Table(title=f"tuning {table.method.iloc[0]} on {table.env.iloc[0]} ({table.budget.iloc[0]}; valid at "
+                    f"N={TUNE_N}, prior only, validation queries)")
+    for col in ("setting", "valid %", "success %", "queries × samples", "steps", "TFLOP", "minutes", ""):
+        t.add_column(col)
+    best = table["valid"].idxmax()
+    for i, r in table.sort_values("valid", ascending=False).iterrows():
+        t.add_row(r.setting, f"{100 * r.valid:.1f}", f"{100 * r.success:.0f}", f"{r.queries} × {r.samples}",
+                  f"{r.steps:,}", f"{r.train_tflop:.2f}", f"{r.train_minutes:.1f}", "best" if i == best else "")
+    console.print(t)
