@@ -373,7 +373,7 @@ def train(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp"
           contexts: int = typer.Option(None, "--contexts",
                                        help="train on the dataset's first K contexts (data-scaling runs)"),
           set_: list[str] = typer.Option(None, "--set", help="KEY=VALUE of the model or training config "
-                                         "(repeatable; fsdmp and its variants): a probe model, named by "
+                                         "(repeatable; fsdmp and its variants, mpd, mpd-spline): a probe model, named by "
                                          "--probe, its learning curve (--eval-every) in its log.jsonl; the "
                                          "default model is untouched"),
           probe: str = typer.Option(None, "--probe", help="short name of the probe model that --set trains: "
