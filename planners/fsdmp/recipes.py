@@ -43,7 +43,7 @@ SAMPLER = {
     "rho": Default(1.0, "time spacing ρ = 2, 3 gave no consistent gain beyond the noise", "fsdmp-sampler"),
     "noise_scale": Default(1.0, "a lower temperature buys validity by losing diversity: a trade, kept off",
                            "fsdmp-sampler"),
-    "clamp_x0": Default(False, "MPD's x̂₀ clamp to the data range: an option, measured on spheres3d",
+    "clamp_x0": Default(False, "MPD's x̂₀ clamp to the data range: +0.5 points on spheres3d, within the noise",
                         "fsdmp-sampler"),
 }
 
