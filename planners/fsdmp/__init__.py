@@ -259,7 +259,8 @@ def _bench_model(cls, env, batch: int, N: int, profile: str = "cpu"):
 
     cfg = cls.model_config(env.robot_name, env.name, profile)
     dof = env.robot.dof
-    model = cls.new_model(env, cfg, N)
+    # no data: the joint limits stand in for the data range (`clamp_x0` then costs what it costs)
+    model = cls.new_model(env, cfg, N, data_range=[env.robot.q_lower.tolist(), env.robot.q_upper.tolist()])
     g = torch.Generator().manual_seed(0)
     lo, hi = torch.as_tensor(env.robot.q_lower).float(), torch.as_tensor(env.robot.q_upper).float()
     q = lambda: lo + (hi - lo) * rand((batch, dof), g)  # noqa: E731
