@@ -82,7 +82,7 @@ class RRTConnectPlanner:
         """One run; `simplify` post-processes the found path with OMPL's `PathSimplifier`, every
         new edge checked by the same validator: "shortcut" (`reduceVertices`, then `partialShortcutPath`:
         the path pulled taut within its corridor) or "max" (`simplifyMax`: those until no gain, then
-        B-spline smoothing; about 20× the time on the Panda)."""
+        B-spline smoothing; on the Panda about 3 s per path against 0.4 s)."""
         from ompl import base as ob
         from ompl import geometric as og
 
