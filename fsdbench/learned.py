@@ -143,7 +143,7 @@ class LearnedPlanner(Planner):
     @property
     def checkpoint_info(self) -> dict:
         self.load()
-        info = {k: self._ckpt.get(k) for k in ("step", "dataset_id", "train_seconds", "val_loss")}
+        info = {k: self._ckpt.get(k) for k in ("step", "dataset_id", "train_seconds", "train_flops", "val_loss")}
         return {**info, "checkpoint_id": self.checkpoint_id}
 
     @property

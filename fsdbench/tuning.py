@@ -10,7 +10,6 @@ evaluation queries). The grids and the protocol are docs/decisions.md: tuning-pr
 from __future__ import annotations
 
 import itertools
-import time
 from pathlib import Path
 
 from fsdbench.errors import UserError
@@ -67,7 +66,6 @@ def tune(method: str, env_name: str, profile: str = "cpu", steps: int | None = N
     import pandas as pd
 
     from fsdbench.config import parse_settings
-    from fsdbench.diffusion.checkpoint import load_checkpoint
     from fsdbench.diffusion.training import TrainConfig
     from fsdbench.evaluation import queries as qmod
     from fsdbench.evaluation.runner import EvalSpec, run
@@ -85,7 +83,7 @@ def tune(method: str, env_name: str, profile: str = "cpu", steps: int | None = N
     env = get_env(env_name)
     store = ResultStore(workdir() / "store-val")
     index = set(qmod.select(env, "train", queries, kind="val")[0].tolist())
-    rows = []
+    cells = []
     for i, pairs in enumerate(settings, 1):
         model_over, train_over = parse_settings(pairs, cls.settable_config, TrainConfig)
         if budget_tflop is not None:
@@ -93,23 +91,23 @@ def tune(method: str, env_name: str, profile: str = "cpu", steps: int | None = N
         tag = probe_tag(pairs, budget)
         if console:
             console.print(f"[bold]setting {i}/{len(settings)}[/]: {' '.join(pairs)} ({budget}) -> {method}@{tag}")
-        t0 = time.perf_counter()
-        path = cls.train(env_name, profile=profile, steps=steps, console=console, progress=progress,
-                         train_overrides=train_over, tag=tag, **model_over)
-        train_seconds = time.perf_counter() - t0
+        cls.train(env_name, profile=profile, steps=steps, console=console, progress=progress,
+                  train_overrides=train_over, tag=tag, **model_over)
         spec = EvalSpec([env_name], [f"{method}@{tag}"], ["train"], [TUNE_N], queries, samples, profile=profile,
                         stream="val")
         run(spec, store, console=console, progress=progress)
-        ck = load_checkpoint(path)
-        ck_id = make_planner(f"{method}@{tag}", env).checkpoint_info["checkpoint_id"]
-        got = store.rows()
-        got = got[(got.method == f"{method}@{tag}") & (got.env == env_name) & (got.setting == "train")
-                  & (got.N == TUNE_N) & (got.checkpoint_id == ck_id) & got["query"].isin(index)]
+        cells.append((pairs, tag, make_planner(f"{method}@{tag}", env).checkpoint_info))
+    stored = store.rows()
+    stored = stored[(stored.env == env_name) & (stored.setting == "train") & (stored.N == TUNE_N)
+                    & stored["query"].isin(index)]
+    rows = []
+    for pairs, tag, info in cells:
+        got = stored[(stored.method == f"{method}@{tag}") & (stored.checkpoint_id == info["checkpoint_id"])]
         rows.append({"method": method, "env": env_name, "setting": " ".join(pairs), "tag": tag, "budget": budget,
-                     "steps": ck["step"], "train_tflop": ck.get("train_flops", 0) / 1e12,
-                     "train_minutes": ck.get("train_seconds", train_seconds) / 60,
+                     "steps": info["step"], "train_tflop": (info["train_flops"] or 0) / 1e12,
+                     "train_minutes": (info["train_seconds"] or 0) / 60,
                      "valid": got["valid"].mean(), "success": got["success"].mean(),
-                     "queries": len(got), "samples": samples, "checkpoint_id": ck_id})
+                     "queries": len(got), "samples": samples, "checkpoint_id": info["checkpoint_id"]})
     table = pd.DataFrame(rows)
     out = workdir() / "tuning" / f"{method}-{env_name}-{budget}.csv"
     out.parent.mkdir(parents=True, exist_ok=True)
