@@ -26,7 +26,7 @@ def make_env() -> Environment:
         spheres=tuple(Sphere(c, r, f"extra_disc{i}") for i, (c, r) in enumerate(EXTRA_DISCS)),
         boxes=tuple(Box(c, s, f"extra_box{i}") for i, (c, s) in enumerate(EXTRA_BOXES)),
     )
-    # The cpu profile builds 1,000 contexts, twice the reference's 500: fsdmp-cl's dense2d recipe
-    # over-fits 500 (docs/decisions.md: dense2d-contexts). The paper profile keeps the reference's 500.
+    # 28.48 TFLOP of training for every learned planner on the cpu profile: 10,000 FSD-MP steps, where
+    # its validation curve has flattened (docs/decisions.md: matched-budgets)
     return Environment("dense2d", "pointmass", WORKSPACE_2D, fixed, extra,
-                       "2D point robot, dense discs and boxes", dataset_defaults={"cpu": {"contexts": 1000}})
+                       "2D point robot, dense discs and boxes", train_budget_tflop={"cpu": 28.48})

@@ -19,4 +19,4 @@ def make_env() -> Environment:
         boxes=tuple(Box(c, s, f"extra_box{i}") for i, (c, s) in enumerate(EXTRA_BOXES)),
     )
     return Environment("simple2d", "pointmass", WORKSPACE_2D, fixed, extra,
-                       "2D point robot, sparse discs")
+                       "2D point robot, sparse discs", train_budget_tflop={"cpu": 28.48})

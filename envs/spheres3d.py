@@ -12,4 +12,4 @@ def make_env() -> Environment:
     fixed = ObstacleSet(3, spheres=tuple(Sphere(c, 0.15, f"sphere{i}") for i, c in enumerate(FIXED)))
     extra = ObstacleSet(3, spheres=tuple(Sphere(c, 0.15, f"extra_sphere{i}") for i, c in enumerate(EXTRA)))
     return Environment("spheres3d", "panda", ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), fixed, extra,
-                       "Franka Panda among spheres")
+                       "Franka Panda among spheres", train_budget_tflop={"cpu": 9.345})

@@ -28,4 +28,4 @@ def make_env() -> Environment:
     fixed = ObstacleSet(3, boxes=tuple(Box(c, s, n) for n, c, s in FIXED))
     extra = ObstacleSet(3, boxes=tuple(Box(c, s, n) for n, c, s in EXTRA))
     return Environment("warehouse", "panda", ((-1.0, -1.0, -1.0), (1.5, 1.0, 1.5)), fixed, extra,
-                       "Franka Panda at a table with shelves")
+                       "Franka Panda at a table with shelves", train_budget_tflop={"cpu": 37.38})

@@ -457,7 +457,9 @@ def tune(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp")
          env: str = typer.Option(..., "--env"),
          profile: str = typer.Option("cpu", "--profile", help="smoke | cpu | paper"),
          steps: int = typer.Option(None, "--steps", help="the budget of every setting, in steps"),
-         budget_tflop: float = typer.Option(None, "--budget-tflop", help="the budget of every setting, in TFLOP"),
+         budget_tflop: float = typer.Option(None, "--budget-tflop",
+                                            help="the budget of every setting, in TFLOP (default: the "
+                                                 "environment's budget at the profile)"),
          queries: int = typer.Option(20, "--queries", help="validation queries per setting"),
          samples: int = typer.Option(20, "--samples", help="samples per query"),
          workdir: Path = WorkdirOpt):
@@ -849,14 +851,15 @@ def reproduce(profile: str = typer.Option("cpu", "--profile", help="smoke | cpu 
 
 
 @app.command()
-def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ablation | curves | all"),
+def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ablation | curves | compute | all"),
          env: str = typer.Option("dense2d", "--env"), method: str = typer.Option("fsdmp", "--method"),
          out: Path = typer.Option(Path("results/figures"), "--out", help="output folder"),
          store: Path = typer.Option(None, "--store"), samples: int = typer.Option(20, "--samples"),
          n_queries: int = typer.Option(None, "--queries", help="ablation: only the first Q queries of the set"),
          query_set: str = QuerySetOpt,
          workdir: Path = WorkdirOpt):
-    """Figures: cross-resolution samples, per-environment samples, ablation valid-vs-N, learning curves."""
+    """Figures: cross-resolution samples, per-environment samples, ablation valid-vs-N, learning curves,
+    valid rate against training compute (`compute`: the matched-compute planners' training logs)."""
     _set_workdir(workdir)
     import json as _json
 
@@ -864,7 +867,7 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
     from fsdbench.learned import model_dir, print_model_origin
     from fsdbench.registry import MODEL_TAG_SEP, get_env, get_method_class, make_planner, split_method
 
-    valid = ("cross-resolution", "samples", "ablation", "curves", "all")
+    valid = ("cross-resolution", "samples", "ablation", "curves", "compute", "all")
     if what not in valid:
         raise UserError(f"unknown figure '{what}'; valid: {', '.join(valid)}")
     out.mkdir(parents=True, exist_ok=True)
@@ -913,6 +916,51 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
             name = f"learning_curve_{'_vs_'.join(methods)}_{env}.png".replace(MODEL_TAG_SEP, "_")
             plots.learning_curve_figure(logs).savefig(out / name, dpi=110, bbox_inches="tight")
             console.print(f"wrote {out / name}")
+    if what in ("compute", "all"):
+        _compute_figure(e, method, out, console)
+
+
+def _compute_figure(env, method: str, out: Path, console) -> None:
+    """Per environment: every matched-compute planner's validation valid rate at N=64 against its
+    training FLOPs and minutes (its log.jsonl), the planners that train nothing as lines (their rows
+    on the same validation queries in <workdir>/store-val)."""
+    import json as _json
+
+    from fsdbench.evaluation import plots
+    from fsdbench.evaluation.curves import VAL_QUERIES, VAL_SAMPLES
+    from fsdbench.evaluation.store import ResultStore
+    from fsdbench.evaluation.tables import COMPUTE_METHODS, COMPUTE_REFERENCES
+    from fsdbench.learned import model_dir
+    from fsdbench.registry import get_method_class, split_method
+    from fsdbench.runtime import workdir as wd
+
+    methods = COMPUTE_METHODS if method == "fsdmp" else tuple(m for m in method.split(",") if m)
+    curves = {}
+    for m in methods:
+        get_method_class(m)  # an unknown name is a clear error
+        base, tag = split_method(m)
+        log = model_dir(base, env.name, tag) / "log.jsonl"
+        if log.exists():
+            curves[m] = plots.compute_curve([_json.loads(x) for x in log.read_text().splitlines() if x.strip()])
+    if not any(curves.values()):
+        raise UserError(f"no training log with valid rates for {', '.join(methods)} on {env.name}; run "
+                        f"`fsdbench train <method> --env {env.name} --budget-tflop B --eval-every K` first")
+    rows = ResultStore(wd() / "store-val").rows()
+    references = {}
+    for m in COMPUTE_REFERENCES:
+        got = rows[(rows.env == env.name) & (rows.method == m) & (rows.setting == "train") & (rows.N == 64)
+                   & (rows["query"] < VAL_QUERIES)] if len(rows) else rows
+        if len(got) == VAL_QUERIES:
+            references[m] = 100 * got.valid.mean()
+        else:
+            console.print(f"[yellow]no {m} line: run `fsdbench eval --env {env.name} --methods {m} --stream val "
+                          f"--query-set dataset --queries {VAL_QUERIES} --samples {VAL_SAMPLES} --N 64 "
+                          f"--setting train`[/]")
+    path = out / f"compute_{env.name}.png"
+    plots.compute_figure(curves, references, f"{env.name}: validation valid rate at N=64 against training "
+                         f"compute ({VAL_QUERIES} queries × {VAL_SAMPLES} samples, prior only)").savefig(
+        path, dpi=110, bbox_inches="tight")
+    console.print(f"wrote {path}")
 
 
 @app.command()

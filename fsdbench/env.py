@@ -23,6 +23,10 @@ class Environment:
     #: per profile, DatasetConfig fields on top of the profile's own (`dataset_config`): what an
     #: environment needs that its robot's defaults do not give it (dense2d's cpu profile: 1000 contexts)
     dataset_defaults: dict = field(default_factory=dict, compare=False)
+    #: per profile, the training compute (TFLOP, forward + backward) every learned planner gets here
+    #: unless a run sets its own steps or budget: one budget for a fair comparison
+    #: (docs/decisions.md: matched-budgets)
+    train_budget_tflop: dict = field(default_factory=dict, compare=False)
     _robot: list = field(default_factory=list, compare=False, repr=False)
 
     @property

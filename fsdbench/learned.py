@@ -25,6 +25,19 @@ def split_contexts(context: np.ndarray, val_fraction: float = 0.05, seed: int = 
     return np.isin(context, val_ids)
 
 
+def with_profile_budget(env_name: str, profile: str, steps: int | None, overrides: dict | None) -> dict:
+    """TrainConfig overrides plus the environment's training budget at `profile`
+    (`Environment.train_budget_tflop`), unless the run sets its own steps or budget (`--steps`,
+    `--budget-tflop`): every learned planner of an environment trains for the same FLOPs."""
+    from fsdbench.registry import get_env
+
+    out = dict(overrides or {})
+    budget = get_env(env_name).train_budget_tflop.get(profile)
+    if budget is not None and steps is None and "steps" not in out and out.get("budget_tflop") is None:
+        out["budget_tflop"] = budget
+    return out
+
+
 class LearnedPlanner(Planner):
     """A planner backed by a trained model: the work directory's <workdir>/models/<name>/<env>[-tag]/last.pt,
     else the shipped results/models/<name>/<env>[-tag]/ (`resolve_model_path`)."""
@@ -66,11 +79,21 @@ class LearnedPlanner(Planner):
 
     @classmethod
     def training_steps(cls, env_name: str, profile: str, N: int = 64) -> int:
-        """The steps `train` runs in `env_name` at `profile` without --steps (the paper profile: the
-        reference's budget where the planner has one)."""
-        from fsdbench.diffusion.training import TrainConfig
+        """The steps `train` runs in `env_name` at `profile` without --steps: the environment's budget
+        over the FLOPs of one step of a fresh model (`bench_model`), else the profile's steps (the
+        paper profile: the reference's budget where the planner has one)."""
+        from fsdbench.diffusion.training import TrainConfig, step_flops, steps_for_budget
+        from fsdbench.registry import get_env
 
-        return TrainConfig.for_profile(profile).steps
+        env = get_env(env_name)
+        cfg = TrainConfig.for_profile(profile)
+        budget = env.train_budget_tflop.get(profile)
+        if budget is None or not hasattr(cls, "bench_model"):
+            return cfg.steps
+        from fsdbench.evaluation.bench import bench_model
+
+        model, batch = bench_model(cls, env, cfg.batch_size, N, profile)
+        return steps_for_budget(budget, step_flops(model, batch))
 
     @classmethod
     def tag_for(cls, options: dict) -> str:

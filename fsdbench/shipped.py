@@ -132,6 +132,19 @@ def shipped_models() -> list[tuple[Path, dict]]:
     return [(p.parent, read_manifest(p.parent)) for p in sorted(root().glob(f"*/*/{MANIFEST}"))]
 
 
+def shipped_flops() -> dict[str, float]:
+    """checkpoint id -> training FLOPs of every shipped model, under both ids its rows may carry (its
+    weights' and its work-directory original's, as `backed_cells`)."""
+    out = {}
+    for _, m in shipped_models():
+        flops = (m.get("budget") or {}).get("flops")
+        if flops:
+            for ck in (m.get("weights_sha256", "")[:16], m.get("source_checkpoint")):
+                if ck:
+                    out[ck] = float(flops)
+    return out
+
+
 def host_cpu() -> str:
     """The CPU's model, vector unit and core count (the budget's minutes depend on them)."""
     from fsdbench.evaluation.bench import cpu_description

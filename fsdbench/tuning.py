@@ -44,7 +44,9 @@ def planner_grid(cls) -> list[list[str]]:
 
 def budget_label(steps: int | None, budget_tflop: float | None) -> str:
     if (steps is None) == (budget_tflop is None):
-        raise UserError("tune needs one budget for every setting: give --steps S or --budget-tflop B")
+        raise UserError("tune needs one budget for every setting: give --steps S or --budget-tflop B (the "
+                        "environment declares none for this profile)" if steps is None else
+                        "tune needs one budget for every setting: give --steps S or --budget-tflop B, not both")
     if (steps is not None and steps < 1) or (budget_tflop is not None and budget_tflop <= 0):
         raise UserError("--steps and --budget-tflop must be positive")
     return f"{steps}steps" if steps is not None else f"{budget_tflop:g}tflop"
@@ -77,10 +79,12 @@ def tune(method: str, env_name: str, profile: str = "cpu", steps: int | None = N
     if not getattr(cls, "learned", False) or getattr(cls, "model_of", None):
         raise UserError(f"planner '{method}' trains no model of its own: nothing to tune")
     settings = planner_grid(cls)
+    env = get_env(env_name)
+    if steps is None and budget_tflop is None:  # the environment's budget (matched-budgets)
+        budget_tflop = env.train_budget_tflop.get(profile)
     budget = budget_label(steps, budget_tflop)
     if queries < 1 or samples < 1:
         raise UserError("--queries and --samples must be at least 1")
-    env = get_env(env_name)
     store = ResultStore(workdir() / "store-val")
     index = set(qmod.select(env, "train", queries, kind="val")[0].tolist())
     cells = []

@@ -73,7 +73,7 @@ COMMANDS: dict[str, tuple[list[str], bool]] = {
     "train-set-own-option": (["train", "fsdmp", "--env", "simple2d", "--set", "steps=5"], False),
     "train-set-bad-value": (["train", "fsdmp", "--env", "simple2d", "--set", "alpha=x"], False),
     "train-set-not-settable": (["train", "mpd-retrain", "--env", "simple2d", "--set", "lr=1e-4"], False),
-    "tune-no-budget": (["tune", "fsdmp", "--env", "simple2d"], False),
+    "tune-no-budget": (["tune", "fsdmp", "--env", "simple2d", "--profile", "smoke"], False),
     "tune-sampler-variant": (["tune", "fsdmp-clamp", "--env", "simple2d", "--steps", "5"], False),
     "plan-tag-on-unlearned": (["plan", "--method", "gpmp@set-x", "--env", "simple2d", "--query", "0"], False),
     "train-extra-data-not-taken": (["train", "mpd", "--env", "simple2d", "--extra-data", "x"], False),

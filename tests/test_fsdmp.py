@@ -655,8 +655,9 @@ def test_model_defaults_per_robot_under_every_variant():
 
 def test_fsdmp_trains_the_papers_objective_everywhere_and_fsdmp_cl_adds_the_collision_term():
     """`fsdmp` and its Table II variants never add a term to the paper's loss, in any environment or
-    profile; `fsdmp-cl` always does, with its validation-chosen recipe on the point mass and
-    fsdmp's steps elsewhere; every recipe names its decision entry; --set wins over a recipe."""
+    profile; `fsdmp-cl` always does, with its validation-chosen recipe on the point mass; no cpu
+    recipe pins its steps or data (the environment's budget and dataset are every planner's); every
+    recipe names its decision entry; --set wins over a recipe."""
     from fsdbench.config import PROFILES
     from fsdbench.diffusion.training import TrainConfig
     from fsdbench.registry import env_names
@@ -677,11 +678,10 @@ def test_fsdmp_trains_the_papers_objective_everywhere_and_fsdmp_cl_adds_the_coll
         FSDConfig(), collision_loss=10.0, collision_loss_rollout=0.2, width=128)
     assert cl.model_config("panda", "warehouse", "cpu") == replace(fsdmp.model_config("panda"), collision_loss=10.0)
     assert cl.model_config("pointmass", "simple2d", "smoke").collision_loss == 10.0
-    steps = {e: fsdmp.recipe(e, "cpu").steps for e in env_names()}
-    assert steps == {"simple2d": 30_000, "dense2d": 10_000, "spheres3d": 4_000, "warehouse": 16_000}
-    assert fsdmp.recipe("dense2d", "cpu").contexts == 500 and fsdmp.recipe("simple2d", "cpu").contexts is None
-    assert [cl.recipe(e, "cpu").steps for e in env_names()] == [20_000, 30_000, 4_000, 16_000]
-    assert get_planner_class("fsdmp-unet").recipe("warehouse", "cpu").steps == 2_500
+    for name in ("fsdmp", "fsdmp-cl", "fsdmp-fno", "fsdmp-white", "fsdmp-unet"):
+        for e in env_names():
+            recipe = get_planner_class(name).recipe(e, "cpu")
+            assert recipe.steps is None and recipe.contexts is None, (name, e)
     assert get_planner_class("fsdmp-unet").model_config("panda", "warehouse", "cpu") == replace(
         fsdmp.model_config("panda"), backbone="unet")
     assert fsdmp.recipe("simple2d", "smoke") == recipes.Recipe() and TrainConfig.for_profile("cpu").steps == 20_000
@@ -698,13 +698,12 @@ def test_fsdmp_trains_the_papers_objective_everywhere_and_fsdmp_cl_adds_the_coll
     assert fsdmp.collision_settings(cl.model_config("pointmass", "simple2d", "cpu")) == {
         "collision_weight": 10.0, "collision_margin": 0.02, "collision_tmax": 0.6}
     assert fsdmp.collision_settings(FSDConfig()) == {}
-    # dense2d's cpu dataset has twice the reference's contexts (fsdmp-cl's recipe trains on all of
-    # them), with the same content key
+    # every point-mass cpu dataset has the reference's 500 contexts, one content key
     from fsdbench.config import DatasetConfig
     from fsdbench.data import dataset as ds
 
     dense = get_env("dense2d")
-    assert dense.dataset_config("cpu").contexts == 1000
+    assert dense.dataset_config("cpu").contexts == 500
     assert dense.dataset_config("cpu", contexts=300, per_context=None).contexts == 300
     assert dense.dataset_config("paper").contexts == 500 and get_env("simple2d").dataset_config("cpu").contexts == 500
     assert ds.config_key(dense.dataset_config("cpu")) == ds.config_key(DatasetConfig.for_env("cpu", "pointmass"))

@@ -140,6 +140,19 @@ def test_shipped_files_stay_within_their_size_limits():
         assert shipped.sha256_file(directory / shipped.WEIGHTS) == manifest["weights_sha256"], directory
 
 
+def test_shipped_models_trained_to_a_budget_match_their_environments_and_table_their_flops():
+    """Every shipped model trained to a TFLOP budget trained its environment's cpu budget within 5 %
+    (matched-budgets), and the tables find its FLOPs under both of its ids."""
+    flops = shipped.shipped_flops()
+    for directory, m in shipped.shipped_models():
+        budget = m["train_config"].get("budget_tflop")
+        assert flops[m["weights_sha256"][:16]] == flops[m["source_checkpoint"]] == m["budget"]["flops"]
+        if budget is not None:
+            expected = get_env(m["env"]).train_budget_tflop["cpu"] * 1e12
+            assert budget == get_env(m["env"]).train_budget_tflop["cpu"], directory
+            assert abs(m["budget"]["flops"] - expected) <= 0.05 * expected, directory
+
+
 def test_release_counts_a_training_steps_flops_from_the_checkpoints_architecture(smoke_model):
     """The budget's FLOPs per step: one forward and backward pass of the checkpoint's architecture at
     its training batch and N, the same count `fsdbench bench` takes; a step of twice the batch

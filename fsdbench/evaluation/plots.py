@@ -160,6 +160,45 @@ def valid_vs_N_figure(curves: dict[str, dict[int, float]], title: str):
     return fig
 
 
+def compute_curve(records: list[dict], N: int = 64) -> list[tuple[float, float, float]]:
+    """A training log's learning curve as (training TFLOP, training minutes, valid %) at N, one
+    point per evaluation-hook record that counted its FLOPs."""
+    key = f"val_valid_N{N}"
+    return [(r["flops"] / 1e12, r["train_seconds"] / 60, 100 * r[key]) for r in records
+            if key in r and r.get("flops")]
+
+
+def compute_figure(curves: dict[str, list[tuple[float, float, float]]], references: dict[str, float],
+                   title: str, N: int = 64):
+    """Valid rate on the validation queries against training compute (log TFLOP) and against training
+    minutes: one line per learned planner, its collision-aware `-cl` variant dashed in the same
+    colour; the planners that train nothing (`references`: name -> valid %) as horizontal lines."""
+    plt = _mpl()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5), sharey=True)
+    bases = sorted({name.removesuffix("-cl") for name in curves})
+    for name, pts in curves.items():
+        if not pts:
+            continue
+        base = name.removesuffix("-cl")
+        style = dict(color=f"C{bases.index(base) % 10}", linestyle="--" if name.endswith("-cl") else "-",
+                     marker="o", markersize=3, label=name)
+        a1.plot([p[0] for p in pts], [p[2] for p in pts], **style)
+        a2.plot([p[1] for p in pts], [p[2] for p in pts], **style)
+    for j, (name, valid) in enumerate(references.items()):
+        for ax in (a1, a2):
+            ax.axhline(valid, color="0.3", linestyle=(":", "-.")[j % 2], linewidth=1, label=name if ax is a1 else None)
+    a1.set_xscale("log")
+    a1.set_xlabel("training compute (TFLOP, forward + backward)")
+    a2.set_xlabel("training time on this machine (min)")
+    a1.set_ylabel(f"valid rate at N={N}, validation queries (%)")
+    a1.set_ylim(0, 100)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    h, labels = a1.get_legend_handles_labels()
+    fig.legend(h, labels, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=4, frameon=False)
+    return fig
+
+
 def learning_curve_figure(logs: dict[str, list[dict]]):
     """Validation valid rate at N=64 and N=1024 (and the validation loss) against training time."""
     plt = _mpl()

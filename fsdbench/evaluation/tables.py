@@ -18,8 +18,12 @@ ENV_TITLES = {"simple2d": "Simple2D", "dense2d": "Dense2D", "spheres3d": "Sphere
 #: the paper's Table I methods, in its order; the other registered planners form a second block
 BENCH_METHODS = ("gpmp", "mpd", "mpd-retrain", "mpd-spline", "fsdmp")
 METHOD_TITLES = {"gpmp": "GPMP", "mpd": "MPD", "mpd-retrain": "MPD-Retrain", "mpd-spline": "MPD-Spline",
-                 "fsdmp": "FSD-MP", "fsdmp-cl": "FSD-MP-CL", "fsdmp-fno": "FNO", "fsdmp-white": "White Noise",
-                 "fsdmp-unet": "UNet"}
+                 "fsdmp": "FSD-MP", "fsdmp-cl": "FSD-MP-CL", "mpd-cl": "MPD-CL", "mpd-spline-cl": "MPD-Spline-CL",
+                 "fsdmp-fno": "FNO", "fsdmp-white": "White Noise", "fsdmp-unet": "UNet"}
+#: the fair comparison's learned planners at one N=64 model each, paper objective and `-cl` variant
+#: (`plot compute`), and the planners that train nothing, drawn as lines beside them
+COMPUTE_METHODS = ("fsdmp", "fsdmp-cl", "mpd", "mpd-cl", "mpd-spline", "mpd-spline-cl")
+COMPUTE_REFERENCES = ("gpmp", "ompl-rrtconnect")
 BENCH_COLS = [("train", 64), ("train", 1024), ("extra", 64), ("extra", 1024)]
 ABL_METHODS = ("fsdmp", "fsdmp-fno", "fsdmp-white", "fsdmp-unet")
 ABL_ENVS = ("dense2d", "warehouse")
@@ -322,19 +326,26 @@ def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bo
 
 def models_note(agg: pd.DataFrame, which: str, include_probes: bool = False) -> str:
     """Under a Markdown table: per (env, method), the queries × samples of its cells, the training
-    steps and the checkpoint id of its model."""
+    steps and compute (TFLOP, from the shipped model's manifest; "--": not shipped) and the
+    checkpoint id of its model."""
+    from fsdbench.shipped import shipped_flops
+
     cells = long_csv(agg, which, include_probes)
     if not len(cells):
         return ""
-    lines = ["| Env | Method | queries × samples per cell | training steps | model |", "|---|---|---|---|---|"]
+    flops = shipped_flops()
+    lines = ["| Env | Method | queries × samples per cell | training steps | training TFLOP | model |",
+             "|---|---|---|---|---|---|"]
     order = {e: i for i, e in enumerate(ENVS)}
     for (_, env, method), g in cells.assign(_e=cells.env.map(order)).groupby(["_e", "env", "method"]):
         per = sorted({f"{int(r.queries)} × {round(r.samples / r.queries)}" for r in g.itertuples()})
         steps = "--" if g.train_steps.isna().all() else f"{int(g.train_steps.max()):,}"
-        models = sorted({m for ms in g.model if ms for m in ms.split("+")}) or ["none (no training)"]
+        ids = sorted({m for ms in g.model if ms for m in ms.split("+")})
+        tflop = ", ".join(f"{flops[m] / 1e12:.2f}" if m in flops else "--" for m in ids) or "--"
         lines.append(f"| {ENV_TITLES.get(env, env)} | {method_title(method)} | {', '.join(per)} | {steps} | "
-                     f"{', '.join(models)} |")
-    return "\nEach cell's queries, samples and model (checkpoint id):\n\n" + "\n".join(lines) + "\n"
+                     f"{tflop} | {', '.join(ids or ['none (no training)'])} |")
+    return ("\nEach cell's queries, samples, training budget (TFLOP: the shipped model's manifest) and model "
+            "(checkpoint id):\n\n" + "\n".join(lines) + "\n")
 
 
 def endpoint_clearance_split(rows: pd.DataFrame, clearance: float) -> pd.DataFrame:

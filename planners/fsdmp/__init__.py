@@ -26,6 +26,7 @@ from fsdbench.learned import (
     split_train_val,
     training_dataset,
     training_meta,
+    with_profile_budget,
 )
 from fsdbench.planner import Problem
 from planners.fsdmp import recipes
@@ -148,7 +149,8 @@ class FSDMPPlanner(LearnedPlanner):
         steps = recipe.steps if steps is None else steps
         contexts = recipe.contexts if contexts is None else contexts
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed,
-                                       **{**cls.collision_settings(cfg), **(train_overrides or {})})
+                                       **with_profile_budget(env_name, profile, steps,
+                                                             {**cls.collision_settings(cfg), **(train_overrides or {})}))
         data = training_dataset(env_name, dataset_profile or profile, contexts, extra_data)
         tag = extra_data_tag(data, tag)
         x = torch.as_tensor(data.at_resolution(N))

@@ -15,7 +15,8 @@ from typing import Any
 class Recipe:
     """The training defaults of one planner on one environment at one profile, on top of the
     robot's model defaults: FSDConfig overrides, training steps, and the number of the dataset's
-    contexts to train on (None: all)."""
+    contexts to train on (None: all). No cpu recipe pins its steps: every learned planner trains the
+    environment's budget there (`Environment.train_budget_tflop`; docs/decisions.md: matched-budgets)."""
 
     model: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
     steps: int | None = None
@@ -73,35 +74,19 @@ GUIDANCE = {
                          "the curve flattens at 20 guide-only steps", "fsdmp-guidance"),
 }
 
-_STEPS = "fsdmp-steps"
-
 #: planner -> profile -> environment -> Recipe, on top of the planner's swapped part (fsdmp-cl's
 #: collision term, weight 10: docs/decisions.md: fsdmp-cl-weight). A variant without an entry of its
 #: own takes its base planner's (`FSDMPPlanner.recipe_base`). The smoke and paper profiles have none: FSDConfig's
 #: defaults, the paper's network and loss.
 RECIPES: dict[str, dict[str, dict[str, Recipe]]] = {
-    "fsdmp": {"cpu": {
-        "simple2d": Recipe(steps=30_000, reason="fsdmp-cl's budget, so both objectives train alike",
-                           decision=_STEPS),
-        "dense2d": Recipe(steps=10_000, contexts=500,
-                          reason="the paper's width on the reference's 500 contexts (Table II's dense2d half)",
-                          decision=_STEPS),
-        "spheres3d": Recipe(steps=4_000, reason="Table I's spheres3d budget", decision=_STEPS),
-        "warehouse": Recipe(steps=16_000, reason="Table I's warehouse budget", decision=_STEPS),
-    }},
     "fsdmp-cl": {"cpu": {
         "simple2d": Recipe(model={"collision_loss_tmax": 0.6, "fourier_features": 64},
-                           steps=30_000, reason="the term on t < 0.6 and 64 Fourier features won on validation",
+                           reason="the term on t < 0.6 and 64 Fourier features won on validation",
                            decision="fsdmp-cl-simple2d"),
         "dense2d": Recipe(model={"collision_loss_rollout": 0.2, "width": 128},
-                          steps=20_000, reason="rollout inputs and width 128 on 1,000 contexts won on validation",
+                          reason="rollout inputs and width 128 won on validation",
                           decision="fsdmp-cl-dense2d"),
     }},
 }
-# Table II's variants trained fewer steps than FSD-MP (not yet matched; fsdmp-steps)
-for _variant, _steps in (("fsdmp-fno", 5_000), ("fsdmp-white", 5_000), ("fsdmp-unet", 2_500)):
-    RECIPES[_variant] = {"cpu": {
-        env: Recipe(model=RECIPES["fsdmp"]["cpu"][env].model, steps=_steps,
-                    contexts=RECIPES["fsdmp"]["cpu"][env].contexts, reason="the steps Table II's model trained",
-                    decision=_STEPS)
-        for env in ("dense2d", "warehouse")}}
+# Table II's variants take fsdmp's recipe (`recipe_base`) and, as every learned planner, the
+# environment's budget

@@ -45,16 +45,13 @@ from fsdbench.learned import (
     split_train_val,
     training_dataset,
     training_meta,
+    with_profile_budget,
 )
 from fsdbench.planner import Problem
 
 MPD_N = 64
 N_DIFFUSION = 25
 DURATION = 5.0  # trajectory duration (s), mpd-reference §5.1
-#: CPU-profile training budget of mpd-retrain above N = 64 (batch 128, checkpoint/validation every 250
-#: steps): a time budget, several hours per environment at N = 1024; override with --steps
-#: (docs/decisions.md: mpd-retrain-cpu).
-RETRAIN_CPU_STEPS = 4000
 #: the reference's training steps, the paper profile's (mpd-reference.md §4)
 REFERENCE_STEPS = 500_000
 SMOKE_RETRAIN_STEPS = 20
@@ -340,15 +337,17 @@ class MPDPlanner(LearnedPlanner):
     def train_config(cls, profile: str, N: int, steps, eval_every, seed, overrides: dict | None = None):
         from fsdbench.diffusion.training import TrainConfig
 
-        # the profile's budget (cpu: 20,000 steps; paper: the reference's) unless --steps
-        # (docs/decisions.md: mpd-cpu-steps)
+        # the environment's budget where it has one for the profile (cpu: `with_profile_budget`), the
+        # reference's steps at the paper profile, unless --steps (docs/decisions.md: matched-budgets)
         if steps is None and profile == "paper":
             steps = REFERENCE_STEPS
         return TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed, **(overrides or {}))
 
     @classmethod
     def training_steps(cls, env_name: str, profile: str, N: int = MPD_N) -> int:
-        return cls.train_config(profile, N, None, None, None).steps
+        if profile == "paper":
+            return cls.train_config(profile, N, None, None, None).steps
+        return super().training_steps(env_name, profile, N)
 
     @classmethod
     def train(cls, env_name: str, profile: str = "cpu", steps: int | None = None, N: int = MPD_N,
@@ -371,7 +370,9 @@ class MPDPlanner(LearnedPlanner):
                             f"and needs N divisible by {2 ** (unet_levels(N) - 1)}; nearest supported: "
                             f"{', '.join(map(str, _nearest_supported(N)))}")
         mults = tuple(model_overrides.pop("mults", mults))
-        tcfg = cls.train_config(profile, N, steps, eval_every, seed, {**cls.train_defaults, **(train_overrides or {})})
+        tcfg = cls.train_config(profile, N, steps, eval_every, seed,
+                                with_profile_budget(env_name, profile, steps,
+                                                    {**cls.train_defaults, **(train_overrides or {})}))
         data = training_dataset(env_name, dataset_profile or profile, contexts)
         # positions by the dataset's cubic interpolant; velocities (a function of time) resampled the same way
         pos = data.at_resolution(N)
@@ -465,7 +466,8 @@ class MPDRetrainPlanner(MPDPlanner):
 
         extra = {}
         if profile == "cpu" and N > MPD_N:
-            extra = dict(steps=RETRAIN_CPU_STEPS, checkpoint_every=250, val_every=250)
+            # the steps follow the environment's budget: ~40x the FLOPs of a step at N = 64 (matched-budgets)
+            extra = dict(checkpoint_every=250, val_every=250)
         elif profile == "smoke" and N > MPD_N:
             # a step at N = 1024 costs ~40x one at N = 64: the smoke run proves the stage, in seconds
             extra = dict(steps=SMOKE_RETRAIN_STEPS, batch_size=8, checkpoint_every=10, val_every=10)

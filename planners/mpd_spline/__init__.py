@@ -43,6 +43,7 @@ from fsdbench.learned import (
     split_train_val,
     training_dataset,
     training_meta,
+    with_profile_budget,
 )
 from fsdbench.planner import Problem
 from planners.mpd_spline.bspline import BSpline, fit_learnable, full_control_points, learnable_count
@@ -331,11 +332,13 @@ class MPDSplinePlanner(LearnedPlanner):
         desired = int(model_overrides.pop("n_control_points", default_control_points(env_name)))
         n_learn = learnable_count(desired)
         arch = {**cls.architecture(env), **model_overrides}
-        # the profile's budget (cpu: 20,000 steps; paper: the reference's) unless --steps
-        # (docs/decisions.md: mpd-spline-cpu)
-        steps = cls.training_steps(env_name, profile) if steps is None else steps
+        # the environment's budget (cpu), the reference's steps (paper), unless --steps
+        # (docs/decisions.md: matched-budgets)
+        if steps is None and profile == "paper":
+            steps = cls.training_steps(env_name, profile)
         tcfg = TrainConfig.for_profile(profile, steps=steps, eval_every=eval_every, seed=seed,
-                                       **{**cls.train_defaults, **(train_overrides or {})})
+                                       **with_profile_budget(env_name, profile, steps,
+                                                             {**cls.train_defaults, **(train_overrides or {})}))
         data = training_dataset(env_name, dataset_profile or profile, contexts)
         trajs = data.at_resolution(int(N)).astype(np.float64)  # N = 64: the stored trajectories
         model = MPDSplineDiffusion(env.robot.dof, n_learn, **arch)
