@@ -191,7 +191,7 @@ def compute_figure(curves: dict[str, list[tuple[float, float, float]]], referenc
     a1.set_xlabel("training compute (TFLOP, forward + backward)")
     a2.set_xlabel("training time on this machine (min)")
     a1.set_ylabel(f"valid rate at N={N}, validation queries (%)")
-    a1.set_ylim(0, 100)
+    a1.set_ylim(0, 103)  # a planner at 100 % stays visible above the frame's edge
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     h, labels = a1.get_legend_handles_labels()
