@@ -917,13 +917,14 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
             plots.learning_curve_figure(logs).savefig(out / name, dpi=110, bbox_inches="tight")
             console.print(f"wrote {out / name}")
     if what in ("compute", "all"):
-        _compute_figure(e, method, out, console)
+        _compute_figure(e, method, out, console, required=what == "compute")
 
 
-def _compute_figure(env, method: str, out: Path, console) -> None:
+def _compute_figure(env, method: str, out: Path, console, required: bool = True) -> None:
     """Per environment: every matched-compute planner's validation valid rate at N=64 against its
     training FLOPs and minutes (its log.jsonl), the planners that train nothing as lines (their rows
-    on the same validation queries in <workdir>/store-val)."""
+    on the same validation queries in <workdir>/store-val). Without any training log: an error when
+    the figure was asked for by name (`required`), else a note."""
     import json as _json
 
     from fsdbench.evaluation import plots
@@ -943,8 +944,12 @@ def _compute_figure(env, method: str, out: Path, console) -> None:
         if log.exists():
             curves[m] = plots.compute_curve([_json.loads(x) for x in log.read_text().splitlines() if x.strip()])
     if not any(curves.values()):
-        raise UserError(f"no training log with valid rates for {', '.join(methods)} on {env.name}; run "
-                        f"`fsdbench train <method> --env {env.name} --budget-tflop B --eval-every K` first")
+        message = (f"no training log with valid rates for {', '.join(methods)} on {env.name}; run "
+                   f"`fsdbench train <method> --env {env.name} --eval-every K` first")
+        if required:
+            raise UserError(message)
+        console.print(f"no compute figure: {message}")
+        return
     rows = ResultStore(wd() / "store-val").rows()
     references = {}
     for m in COMPUTE_REFERENCES:
