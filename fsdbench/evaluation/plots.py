@@ -173,15 +173,21 @@ def compute_figure(curves: dict[str, list[tuple[float, float, float]]], referenc
     """Valid rate on the validation queries against training compute (log TFLOP) and against training
     minutes: one line per learned planner, its collision-aware `-cl` variant dashed in the same
     colour; the planners that train nothing (`references`: name -> valid %) as horizontal lines."""
+    from fsdbench.registry import split_method
+
+    def base_of(name: str) -> str:  # "fsdmp@curve", "fsdmp-cl" -> "fsdmp": one colour per planner
+        return split_method(name)[0].removesuffix("-cl")
+
     plt = _mpl()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5), sharey=True)
-    bases = sorted({name.removesuffix("-cl") for name in curves})
+    bases = sorted({base_of(name) for name in curves})
     for name, pts in curves.items():
         if not pts:
             continue
-        base = name.removesuffix("-cl")
-        style = dict(color=f"C{bases.index(base) % 10}", linestyle="--" if name.endswith("-cl") else "-",
-                     marker="o", markersize=3, label=name)
+        base = base_of(name)
+        dashed = split_method(name)[0].endswith("-cl")
+        style = dict(color=f"C{bases.index(base) % 10}", linestyle="--" if dashed else "-", marker="o",
+                     markersize=3, label=name)
         a1.plot([p[0] for p in pts], [p[2] for p in pts], **style)
         a2.plot([p[1] for p in pts], [p[2] for p in pts], **style)
     for j, (name, valid) in enumerate(references.items()):

@@ -29,7 +29,7 @@ ABL_METHODS = ("fsdmp", "fsdmp-fno", "fsdmp-white", "fsdmp-unet")
 ABL_ENVS = ("dense2d", "warehouse")
 ABL_N = (32, 64, 256, 512, 1024)
 # cells the paper marks "--": a method that does not apply at that N
-NOT_APPLICABLE = {("mpd", 1024), ("mpd-retrain", 64)}
+NOT_APPLICABLE = {("mpd", 1024), ("mpd-cl", 1024), ("mpd-retrain", 64)}
 #: Table I's blocks: the paper's methods, the other registered planners, probe models
 BLOCK_TITLES = {"paper": "the paper's methods", "extension": "beyond the paper",
                 "classical": "classical reference (outside the paper's comparison; s/sample: planning time per sample)",
