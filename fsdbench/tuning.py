@@ -44,9 +44,8 @@ def planner_grid(cls) -> list[list[str]]:
 
 def budget_label(steps: int | None, budget_tflop: float | None) -> str:
     if (steps is None) == (budget_tflop is None):
-        raise UserError("tune needs one budget for every setting: give --steps S or --budget-tflop B (the "
-                        "environment declares none for this profile)" if steps is None else
-                        "tune needs one budget for every setting: give --steps S or --budget-tflop B, not both")
+        why = "the environment declares none for this profile" if steps is None else "not both"
+        raise UserError(f"tune needs one budget for every setting: give --steps S or --budget-tflop B ({why})")
     if (steps is not None and steps < 1) or (budget_tflop is not None and budget_tflop <= 0):
         raise UserError("--steps and --budget-tflop must be positive")
     return f"{steps}steps" if steps is not None else f"{budget_tflop:g}tflop"

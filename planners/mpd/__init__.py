@@ -466,7 +466,8 @@ class MPDRetrainPlanner(MPDPlanner):
 
         extra = {}
         if profile == "cpu" and N > MPD_N:
-            # the steps follow the environment's budget: ~40x the FLOPs of a step at N = 64 (matched-budgets)
+            # the steps follow the environment's budget: a step at N = 1024 costs 23x one at N = 64
+            # (326 against 14 GFLOP at batch 128; docs/decisions.md: matched-budgets)
             extra = dict(checkpoint_every=250, val_every=250)
         elif profile == "smoke" and N > MPD_N:
             # a step at N = 1024 costs ~40x one at N = 64: the smoke run proves the stage, in seconds
