@@ -208,3 +208,23 @@ def test_fused_kinematics_matches_chain_forward_kinematics():
     assert (fused.spheres(q.float()).double() - reference).abs().max() < 1e-6
     lo, hi = (torch.as_tensor(b) for b in Panda().reach_box())
     assert ((reference >= lo) & (reference <= hi)).all()  # the reach box holds every centre
+
+
+def test_kinematics_cache_reproduces_the_parse_and_a_corrupt_file_is_rebuilt(workdir):
+    """The checker's FK constants kept under <workdir>/cache equal a fresh parse by pytorch-kinematics;
+    a truncated cache file is detected and rebuilt, not used."""
+    q = torch.as_tensor(Panda().sample_uniform(500, np.random.default_rng(4)))
+    fresh = Panda().kinematics  # parses and writes the cache
+    files = list((workdir / "cache").glob("panda-kinematics-*.npz"))
+    assert len(files) == 1
+    loader = Panda()
+    cached = loader.kinematics
+    assert "chain" not in vars(loader)  # loaded: nothing parsed
+    assert torch.equal(cached.spheres(q), fresh.spheres(q))
+    assert np.array_equal(cached.reach_centre, fresh.reach_centre) and cached.reach_radius == fresh.reach_radius
+    files[0].write_bytes(files[0].read_bytes()[:200])
+    p = Panda()
+    rebuilt = p.kinematics
+    assert "chain" in vars(p)  # the corrupt file was not used: the chain was parsed again
+    assert torch.equal(rebuilt.spheres(q), fresh.spheres(q))
+    assert files[0].stat().st_size > 200  # and rewritten

@@ -289,14 +289,14 @@ def test_grid_and_analytic_paths_agree():
 
 def test_early_exit_stops_at_the_first_failing_level():
     """In a batch large enough for coarse-to-fine checking, paths whose first waypoint collides are
-    settled by the waypoints alone; the exhaustive mode checks all of them. Small batches are
-    checked in one pass (the same verdict)."""
+    settled by the first level (their two endpoints); the exhaustive mode checks all of them. Small
+    batches are checked in one pass (the same verdict)."""
     vc = _checker("dense2d")
     traj = _line(DISC0, DISC0 + [0.5, 0.0], 64)
     batch = np.stack([traj] * 40)  # ~4,000 configurations: above ONE_PASS_CONFIGS
     early, full = vc.check(batch), vc.check(batch, exhaustive=True)
     assert early.reason == full.reason == ["obstacle"] * 40
-    assert (early.n_checked == 64).all() and (full.n_checked > 64).all()
+    assert (early.n_checked == 2).all() and (full.n_checked > 64).all()
     assert vc.check(traj).reason == ["obstacle"]
     out = traj.copy()
     out[3] = [1.5, 0.0]  # outside the joint limits: no geometric check at all

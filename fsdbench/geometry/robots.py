@@ -7,10 +7,13 @@ centres (and radii) of its collision spheres. torch and pytorch_kinematics are i
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import os
+import zipfile
 from functools import cached_property
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
@@ -230,9 +233,29 @@ class Panda(Robot):
 
     @cached_property
     def kinematics(self) -> ChainKinematics:
-        """The same chain composed in fused batched operations: the validity checker's FK."""
-        return ChainKinematics(self.chain, PANDA_FRAMES,
-                               [(PANDA_FRAMES.index(link), off) for link, off, _ in PANDA_SPHERES])
+        """The same chain composed in fused batched operations: the validity checker's FK.
+
+        Its constants come from pytorch-kinematics' parse of the URDF, kept under
+        <workdir>/cache keyed by the URDF, the sphere table and the pytorch-kinematics version, so a
+        command that only checks need not import pytorch-kinematics (0.6 s; docs/decisions.md:
+        checker-speed). A cache file that fails to load or to match its key is rebuilt."""
+        from importlib.metadata import version
+
+        from fsdbench.runtime import workdir
+
+        spheres = [(PANDA_FRAMES.index(link), off) for link, off, _ in PANDA_SPHERES]
+        tag = (PANDA_FRAMES, spheres, str(self._dtype), ChainKinematics.FORMAT, version("pytorch-kinematics"))
+        key = hashlib.sha256(self.urdf_bytes() + repr(tag).encode()).hexdigest()[:16]
+        path = workdir() / "cache" / f"panda-kinematics-{key}.npz"
+        if path.exists():
+            try:
+                return ChainKinematics.load(path, key)
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # corrupt: rebuilt below
+                pass
+        kin = ChainKinematics(self.chain, PANDA_FRAMES, spheres)
+        with contextlib.suppress(OSError):  # a read-only workdir only costs the next start-up
+            kin.save(path, key)
+        return kin
 
     def links(self, q) -> dict:
         mats = self.frame_matrices(q, PANDA_ALL_FRAMES)
@@ -479,6 +502,53 @@ class ChainKinematics:
         reach = sum(float(m[:3, 3].norm()) for m in statics[first + 1:])
         longest = max(float(torch.tensor(off, dtype=torch.float64).norm()) for _, off in spheres)
         self.reach_centre, self.reach_radius = fixed[:3, 3].cpu().numpy(), reach + longest
+
+    FORMAT = 1  # the layout of save(); a change invalidates the cache files
+
+    def save(self, path, key: str) -> None:
+        """Write the constants (float64) and `key` to an .npz file, atomically."""
+        arrays = {"key": np.array(key), "n_spheres": np.array(self.n_spheres),
+                  "reach_centre": np.asarray(self.reach_centre, dtype=np.float64),
+                  "reach_radius": np.array(self.reach_radius, dtype=np.float64),
+                  "joints": np.array([j for j, _, _, _ in self.steps], dtype=np.int64),
+                  "kinds": np.array([k for _, (k, _), _, _ in self.steps]),
+                  "signs": np.array([s for _, (_, s), _, _ in self.steps], dtype=np.float64),
+                  "emits": np.array([e for _, _, _, e in self.steps], dtype=np.int64)}
+        arrays.update({f"block{i}": b.cpu().numpy() for i, (_, _, b, _) in enumerate(self.steps)})
+        if self.last is not None:
+            arrays["last"] = self.last.cpu().numpy()
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path, key: str) -> ChainKinematics:
+        """The constants save() wrote; ValueError unless the file holds `key` and a consistent chain."""
+        import torch
+
+        device = torch.get_default_device()
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["key"]) != key:
+                raise ValueError(f"{path}: holds another chain")
+            kin = cls.__new__(cls)
+            joints, kinds, signs, emits = z["joints"], z["kinds"], z["signs"], z["emits"]
+            kin.steps = []
+            for i, (j, k, s, e) in enumerate(zip(joints, kinds, signs, emits, strict=True)):
+                block = torch.from_numpy(z[f"block{i}"].astype(np.float64)).to(device)
+                width = {"z": 4, "axis": 10, "fixed": 4}[str(k)] + int(e)
+                if block.shape != (3, width):
+                    raise ValueError(f"{path}: block {i} has shape {tuple(block.shape)}, not (3, {width})")
+                kin.steps.append((int(j), (str(k), float(s)), block, int(e)))
+            kin.last = torch.from_numpy(z["last"].astype(np.float64)).to(device) if "last" in z else None
+            kin.n_spheres = int(z["n_spheres"])
+            kin.reach_centre, kin.reach_radius = z["reach_centre"].copy(), float(z["reach_radius"])
+        if sum(e for *_, e in kin.steps) + (0 if kin.last is None else kin.last.shape[1]) != kin.n_spheres:
+            raise ValueError(f"{path}: sphere count does not add up")
+        kin._blocks = {}
+        return kin
 
     @staticmethod
     def _subtree(frame) -> set:

@@ -254,14 +254,21 @@ class ValidityChecker:
 
     def _levels(self, trajs):
         """The configurations of `densify`, coarse to fine: yields (points, trajectory index) for the
-        waypoints, then per segment the sub-steps k that are odd multiples of s = 2^L, L falling to 0."""
+        waypoints (the endpoints and every 2^L-th, then the odd multiples of 2^(L-1), ... : a long
+        trajectory that fails is dropped after a few of its waypoints), then per segment the sub-steps
+        k that are odd multiples of s = 2^L, L falling to 0."""
         import torch
 
         B, N, dof = trajs.shape
         q0 = trajs[:, :-1].reshape(-1, dof)
         dq = (trajs[:, 1:] - trajs[:, :-1]).reshape(-1, dof)
         seg_traj = torch.arange(B).repeat_interleave(N - 1)
-        yield trajs.reshape(-1, dof), torch.arange(B).repeat_interleave(N)
+        i = torch.arange(N)
+        level = torch.log2((i & -i).clamp(min=1).double()).long()  # i is an odd multiple of 2^level
+        level[0] = level[-1] = N.bit_length()  # the endpoints first
+        for lv in torch.unique(level).flip(0):
+            pick = i[level == lv]
+            yield trajs[:, pick].reshape(-1, dof), torch.arange(B).repeat_interleave(len(pick))
         n = self._substeps(dq)
         top = int(n.max()) - 1 if len(n) else 0
         s = 1 << (top.bit_length() - 1) if top > 0 else 0
