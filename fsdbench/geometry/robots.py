@@ -10,7 +10,7 @@ import contextlib
 import hashlib
 import io
 import os
-import zipfile
+import tempfile
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
@@ -235,22 +235,25 @@ class Panda(Robot):
     def kinematics(self) -> ChainKinematics:
         """The same chain composed in fused batched operations: the validity checker's FK.
 
-        Its constants come from pytorch-kinematics' parse of the URDF, kept under
-        <workdir>/cache keyed by the URDF, the sphere table and the pytorch-kinematics version, so a
-        command that only checks need not import pytorch-kinematics (0.6 s; docs/decisions.md:
-        checker-speed). A cache file that fails to load or to match its key is rebuilt."""
+        Its constants come from pytorch-kinematics' parse of the URDF, kept under <workdir>/cache
+        keyed by the URDF, the sphere table, the dtype, the device type, the file layout and the
+        torch and pytorch-kinematics versions, so a command that only checks need not import
+        pytorch-kinematics (0.6 s; docs/decisions.md: checker-speed). A cache file that fails to
+        load or to match its key is rebuilt, not used."""
         from importlib.metadata import version
 
-        from fsdbench.runtime import workdir
+        from fsdbench.runtime import torch_setup, workdir
 
+        torch = torch_setup()
         spheres = [(PANDA_FRAMES.index(link), off) for link, off, _ in PANDA_SPHERES]
-        tag = (PANDA_FRAMES, spheres, str(self._dtype), ChainKinematics.FORMAT, version("pytorch-kinematics"))
+        tag = (PANDA_FRAMES, spheres, str(self._dtype), torch.get_default_device().type, ChainKinematics.FORMAT,
+               torch.__version__, version("pytorch-kinematics"))
         key = hashlib.sha256(self.urdf_bytes() + repr(tag).encode()).hexdigest()[:16]
         path = workdir() / "cache" / f"panda-kinematics-{key}.npz"
         if path.exists():
             try:
                 return ChainKinematics.load(path, key)
-            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # corrupt: rebuilt below
+            except Exception:  # any failure to read it back means a corrupt file: rebuilt below
                 pass
         kin = ChainKinematics(self.chain, PANDA_FRAMES, spheres)
         with contextlib.suppress(OSError):  # a read-only workdir only costs the next start-up
@@ -519,10 +522,14 @@ class ChainKinematics:
             arrays["last"] = self.last.cpu().numpy()
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, **arrays)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
 
     @classmethod
     def load(cls, path, key: str) -> ChainKinematics:
@@ -543,6 +550,8 @@ class ChainKinematics:
                     raise ValueError(f"{path}: block {i} has shape {tuple(block.shape)}, not (3, {width})")
                 kin.steps.append((int(j), (str(k), float(s)), block, int(e)))
             kin.last = torch.from_numpy(z["last"].astype(np.float64)).to(device) if "last" in z else None
+            if (kin.last is not None and kin.last.ndim != 2) or z["reach_centre"].shape != (3,):
+                raise ValueError(f"{path}: malformed constants")
             kin.n_spheres = int(z["n_spheres"])
             kin.reach_centre, kin.reach_radius = z["reach_centre"].copy(), float(z["reach_radius"])
         if sum(e for *_, e in kin.steps) + (0 if kin.last is None else kin.last.shape[1]) != kin.n_spheres:

@@ -254,9 +254,9 @@ class ValidityChecker:
 
     def _levels(self, trajs):
         """The configurations of `densify`, coarse to fine: yields (points, trajectory index) for the
-        waypoints (the endpoints and every 2^L-th, then the odd multiples of 2^(L-1), ... : a long
-        trajectory that fails is dropped after a few of its waypoints), then per segment the sub-steps
-        k that are odd multiples of s = 2^L, L falling to 0."""
+        waypoints (the two endpoints, then the interior waypoints that are odd multiples of 2^L, L
+        falling to 0: a long trajectory that fails is dropped after a few of its waypoints), then per
+        segment the sub-steps k that are odd multiples of s = 2^L, L falling to 0."""
         import torch
 
         B, N, dof = trajs.shape
@@ -264,8 +264,9 @@ class ValidityChecker:
         dq = (trajs[:, 1:] - trajs[:, :-1]).reshape(-1, dof)
         seg_traj = torch.arange(B).repeat_interleave(N - 1)
         i = torch.arange(N)
-        level = torch.log2((i & -i).clamp(min=1).double()).long()  # i is an odd multiple of 2^level
-        level[0] = level[-1] = N.bit_length()  # the endpoints first
+        powers = 2 ** torch.arange(N.bit_length() + 1)
+        level = torch.searchsorted(powers, i & -i)  # i is an odd multiple of 2^level (integer-exact)
+        level[0] = level[-1] = N.bit_length() + 1  # the endpoints first
         for lv in torch.unique(level).flip(0):
             pick = i[level == lv]
             yield trajs[:, pick].reshape(-1, dof), torch.arange(B).repeat_interleave(len(pick))
