@@ -92,7 +92,10 @@ def signed_distance(points, obst: dict):
     best = torch.full(points.shape[:-1], float("inf"), dtype=points.dtype, device=points.device)
     with torch.no_grad():
         p = points.detach()
-        near_s = _sphere_distances(p, obst).argmin(dim=-1) if obst["sphere_r"].numel() else None
+        near_s = None
+        if obst["sphere_r"].numel():  # explicit square roots: ~20x vector_norm's speed (see `clearance`)
+            diff = p[..., None, :] - obst["sphere_c"]
+            near_s = ((diff * diff).sum(dim=-1).sqrt() - obst["sphere_r"]).argmin(dim=-1)
         near_b = box_sdf(p[..., None, :], obst["box_c"], obst["box_h"]).argmin(dim=-1) if obst["box_h"].numel() else None
     if near_s is not None:
         d = torch.linalg.vector_norm(points - obst["sphere_c"][near_s], dim=-1) - obst["sphere_r"][near_s]
