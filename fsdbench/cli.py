@@ -462,16 +462,26 @@ def tune(method: str = typer.Argument(..., help="a learned planner, e.g. fsdmp")
                                                  "environment's budget at the profile)"),
          queries: int = typer.Option(20, "--queries", help="validation queries per setting"),
          samples: int = typer.Option(20, "--samples", help="samples per query"),
+         guidance: bool = typer.Option(False, "--guidance",
+                                       help="score the guidance grid of the planner's model instead (guided "
+                                            "valid rate at N=64, extra obstacles; trains nothing)"),
          workdir: Path = WorkdirOpt):
     """Train every setting of the planner's tuning grid at one budget and score it on the validation
-    queries (valid rate at N=64, prior only); re-running resumes. Writes <workdir>/tuning/*.csv."""
+    queries (valid rate at N=64, prior only); re-running resumes. Writes <workdir>/tuning/*.csv.
+    With --guidance: the same protocol for the planner's guidance settings."""
     _set_workdir(workdir)
     from fsdbench.config import check_profile
     from fsdbench.registry import get_env
     from fsdbench.tuning import tune as run_tuning
+    from fsdbench.tuning import tune_guidance
 
     check_profile(profile)
     get_env(env)
+    if guidance:
+        if steps is not None or budget_tflop is not None:
+            raise UserError("--guidance trains nothing: drop --steps / --budget-tflop")
+        tune_guidance(method, env, profile, queries, samples, console=_console())
+        return
     run_tuning(method, env, profile, steps, budget_tflop, queries, samples, console=_console())
 
 

@@ -65,6 +65,31 @@ class LearnedPlanner(Planner):
     tuning_grid: dict[str, tuple] = {}
     #: a sampler variant names the planner whose models it samples (it trains none of its own)
     model_of: str | None = None
+    #: the guidance options that `fsdbench tune --guidance` varies: (the cost weight, the number of
+    #: guidance steps), keys of `guide_values`; None: no guidance grid
+    guidance_keys: tuple[str, str] | None = None
+    #: the grid about the planner's own guidance: weight x (1/3, 1, 3), steps x (1, 2), the same
+    #: for every planner (docs/decisions.md: tuning-protocol)
+    GUIDANCE_FACTORS = ((1 / 3, 1.0, 3.0), (1, 2))
+
+    def guide_values(self) -> dict:
+        """The guidance settings the planner samples with now (its defaults and options)."""
+        raise NotImplementedError(f"{self.name} declares guidance_keys but no guide_values")
+
+    def guide_options(self, values: dict) -> dict:
+        """The planner options that make it guide with `values` (guidance keys and their values)."""
+        return {**self.options, **values}
+
+    def guidance_grid(self) -> list[dict]:
+        """`fsdbench tune --guidance`'s settings: each a dict of guidance values, the current one
+        among them; empty where the planner declares no guidance keys."""
+        if self.guidance_keys is None:
+            return []
+        w_key, s_key = self.guidance_keys
+        now = self.guide_values()
+        weights, steps = self.GUIDANCE_FACTORS
+        return [{w_key: float(now[w_key]) * w, s_key: max(1, round(int(now[s_key]) * k))}
+                for w in weights for k in steps]
 
     @classmethod
     def model_name(cls) -> str:

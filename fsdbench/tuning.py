@@ -121,6 +121,80 @@ def tune(method: str, env_name: str, profile: str = "cpu", steps: int | None = N
     return out
 
 
+def guidance_label(values: dict) -> str:
+    return " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in values.items())
+
+
+def tune_guidance(method: str, env_name: str, profile: str = "cpu", queries: int = 20, samples: int = 20,
+                  console=None, progress: bool = True) -> Path:
+    """Score every setting of the planner's guidance grid (`LearnedPlanner.guidance_grid`) with its
+    model as it is: guided valid rate at N=64 in the extra setting on the first validation queries.
+    Each setting keeps its own store under <workdir>/tuning/guidance/ (re-running resumes); writes
+    <workdir>/tuning/<method>-<env>-guidance.csv and returns its path."""
+    import pandas as pd
+
+    from fsdbench.evaluation.runner import EvalSpec, run
+    from fsdbench.evaluation.store import ResultStore
+    from fsdbench.registry import get_env, get_planner_class, make_planner
+    from fsdbench.runtime import workdir
+
+    cls = get_planner_class(method)
+    env = get_env(env_name)
+    base = make_planner(method, env)
+    grid = base.guidance_grid() if getattr(cls, "learned", False) else []
+    if not grid:
+        from fsdbench.registry import planner_names
+
+        takers = [n for n in planner_names() if getattr(get_planner_class(n), "guidance_keys", None)]
+        raise UserError(f"planner '{method}' has no guidance grid; planners that do: {', '.join(takers)}")
+    if queries < 1 or samples < 1:
+        raise UserError("--queries and --samples must be at least 1")
+    N = TUNE_N if base.supports(TUNE_N) else base.supported_N[0]
+    now = base.guide_values()
+    rows = []
+    for i, values in enumerate(grid, 1):
+        options = base.guide_options(values)
+        planner = make_planner(method, env, **options)
+        label = guidance_label(values)
+        if console:
+            console.print(f"[bold]guidance {i}/{len(grid)}[/]: {label}")
+        store = ResultStore(workdir() / "tuning" / "guidance" / f"{method}-{env_name}" / planner.settings_id(True))
+        spec = EvalSpec([env_name], [method], ["extra"], [N], queries, samples, profile=profile, stream="val",
+                        planner_options={method: options})
+        run(spec, store, console=console, progress=progress)
+        got = store.rows()
+        info = planner.checkpoint_info
+        got = got[got.checkpoint_id == info["checkpoint_id"]]
+        rows.append({"method": method, "env": env_name, "setting": label, "N": N,
+                     "current": all(now[k] == v for k, v in values.items()),
+                     "valid": got["valid"].mean(), "success": got["success"].mean(), "queries": len(got),
+                     "samples": samples, "checkpoint_id": info["checkpoint_id"],
+                     "settings_id": planner.settings_id(True)})
+    table = pd.DataFrame(rows)
+    out = workdir() / "tuning" / f"{method}-{env_name}-guidance.csv"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out, index=False)
+    if console:
+        print_guidance_tuning(table, console)
+        console.print(f"wrote {out}")
+    return out
+
+
+def print_guidance_tuning(table, console) -> None:
+    """The guidance grid's scores, best first; the best and the current setting marked."""
+    from rich.table import Table
+
+    t = Table(title=f"guidance of {table.method.iloc[0]} on {table.env.iloc[0]} (valid at N={table.N.iloc[0]}, "
+                    "guided, extra obstacles, validation queries)")
+    for col in ("setting", "valid %", "success %", "queries × samples", ""):
+        t.add_column(col)
+    best = table["valid"].idxmax()
+    for i, r in table.sort_values("valid", ascending=False).iterrows():
+        mark = ", ".join(m for m, on in (("best", i == best), ("current", bool(r.current))) if on)
+        t.add_row(r.setting, f"{100 * r.valid:.1f}", f"{100 * r.success:.0f}", f"{r.queries} × {r.samples}", mark)
+    console.print(t)
+
+
 def print_tuning(table, console) -> None:
     """The grid's scores, best first, the best one marked."""
     from rich.table import Table

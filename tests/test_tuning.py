@@ -58,3 +58,43 @@ def test_tune_trains_each_setting_at_one_budget_scores_it_on_validation_queries_
 def test_tune_needs_exactly_one_positive_budget(kw, message):
     with pytest.raises(UserError, match=message):
         tune("fsdmp", "simple2d", "smoke", **kw)
+
+
+@pytest.mark.parametrize("method", ["fsdmp", "fsdmp-cl", "mpd", "mpd-spline"])
+def test_guidance_grid_is_the_same_protocol_about_each_planners_own_guidance(method):
+    """Every guided planner gets the same 6 guidance settings, scaled from its own: weight x 1/3, 1, 3
+    and guidance steps x 1, 2; its current setting is one of them."""
+    from fsdbench.registry import get_env, make_planner
+
+    planner = make_planner(method, get_env("dense2d"))
+    grid = planner.guidance_grid()
+    w, s = planner.guidance_keys
+    now = planner.guide_values()
+    assert len(grid) == MAX_SETTINGS and {w, s} == set().union(*grid)
+    assert {w: float(now[w]), s: int(now[s])} in grid
+    assert sorted({g[w] for g in grid}) == pytest.approx([now[w] / 3, now[w], now[w] * 3])
+    assert sorted({g[s] for g in grid}) == [now[s], 2 * now[s]]
+    chosen = make_planner(method, get_env("dense2d"), **planner.guide_options(grid[0])).guide_values()
+    assert chosen[w] == grid[0][w] and chosen[s] == grid[0][s]
+
+
+def test_tune_guidance_scores_each_setting_on_validation_queries_and_resumes(smoke_simple2d, workdir):
+    from fsdbench.tuning import tune_guidance
+
+    _, root = smoke_simple2d
+    (workdir / "datasets").mkdir(parents=True)
+    (workdir / "datasets" / root.name).symlink_to(root)
+    get_planner_class("mpd-spline").train("simple2d", profile="smoke", steps=5, progress=False)
+    out = tune_guidance("mpd-spline", "simple2d", "smoke", queries=2, samples=4, progress=False)
+    table = pd.read_csv(out)
+    assert len(table) == MAX_SETTINGS and table.current.sum() == 1 and table.settings_id.nunique() == MAX_SETTINGS
+    assert (table.queries == 2).all() and table.valid.between(0, 1).all() and table.checkpoint_id.nunique() == 1
+    stores = sorted((workdir / "tuning" / "guidance" / "mpd-spline-simple2d").iterdir())
+    assert len(stores) == MAX_SETTINGS
+    rows = ResultStore(stores[0]).rows()
+    assert set(rows.stream) == {"val"} and set(rows.setting) == {"extra"} and set(rows.guided) == {True}
+    dates = rows.date.tolist()
+    pd.read_csv(tune_guidance("mpd-spline", "simple2d", "smoke", queries=2, samples=4, progress=False))
+    assert ResultStore(stores[0]).rows().date.tolist() == dates  # nothing re-evaluated
+    with pytest.raises(UserError, match="no guidance grid"):
+        tune_guidance("gpmp", "simple2d", "smoke")

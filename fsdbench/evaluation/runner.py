@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import platform
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,6 +29,8 @@ class EvalSpec:
     query_set: str = "reference"
     #: which stream: `eval` (the tables' queries) or `val` (the validation queries, for tuning)
     stream: str = "eval"
+    #: method -> planner options (JSON-able) beyond its defaults (`fsdbench tune --guidance`)
+    planner_options: dict = field(default_factory=dict)
 
 
 def parse_methods(spec: str) -> list[str]:
@@ -99,7 +101,7 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True, executor=Non
         for env_name in spec.envs:
             get_env(env_name)
             for method in spec.methods:
-                planner = _planner(method, env_name, spec.seed)
+                planner = _planner(method, env_name, spec.seed, spec.planner_options.get(method))
                 for setting in spec.settings:
                     index = _query_set(spec, env_name, setting)[0]
                     mine = [int(q) for k, q in enumerate(index) if k % n_shard == i_shard - 1]
@@ -156,10 +158,14 @@ def _cached(key: tuple, make):
     return _CACHE[key]
 
 
-def _planner(method: str, env_name: str, seed: int):
+def _planner(method: str, env_name: str, seed: int, options: dict | None = None):
+    import json
+
     from fsdbench.registry import get_env, make_planner
 
-    return _cached(("planner", method, env_name, seed), lambda: make_planner(method, get_env(env_name), seed=seed))
+    options = options or {}
+    return _cached(("planner", method, env_name, seed, json.dumps(options, sort_keys=True)),
+                   lambda: make_planner(method, get_env(env_name), seed=seed, **options))
 
 
 def _query_set(spec: EvalSpec, env_name: str, setting: str):
@@ -192,7 +198,7 @@ def evaluate(spec: EvalSpec, unit: EvalUnit, on_row=None) -> list[dict]:
     from fsdbench.runtime import git_commit
 
     env = get_env(unit.env)
-    planner = _planner(unit.method, unit.env, spec.seed)
+    planner = _planner(unit.method, unit.env, spec.seed, spec.planner_options.get(unit.method))
     planner.check_N(unit.N)
     info = _checkpoint_info(planner)
     if info.get("checkpoint_id") != unit.checkpoint_id:

@@ -97,6 +97,14 @@ class FSDMPPlanner(LearnedPlanner):
         return {"collision_weight": cfg.collision_loss, "collision_margin": cfg.collision_loss_margin,
                 "collision_tmax": cfg.collision_loss_tmax}
 
+    guidance_keys = ("weight", "extra_steps")
+
+    def guide_values(self) -> dict:
+        return asdict(self.guide_config())
+
+    def guide_options(self, values: dict) -> dict:
+        return {**self.options, "guide_overrides": {**self.options.get("guide_overrides", {}), **values}}
+
     def guide_config(self) -> GuideConfig:
         env_default = recipes.GUIDANCE.get(self.env.name)
         return replace(GuideConfig(), **{**(env_default.value if env_default else {}),

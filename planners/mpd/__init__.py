@@ -308,9 +308,13 @@ class MPDPlanner(LearnedPlanner):
             return m
         return self.load(N)
 
+    guidance_keys = ("w_collision", "n_guide_steps")
+
+    def guide_values(self) -> dict:
+        return {**self.guide_defaults, **{k: self.options[k] for k in self.guide_defaults if k in self.options}}
+
     def make_guide(self, problem: Problem, N: int) -> MPDGuide:
-        opts = {k: self.options[k] for k in self.guide_defaults if k in self.options}
-        return MPDGuide(self.env, problem.setting, N, **{**self.guide_defaults, **opts})
+        return MPDGuide(self.env, problem.setting, N, **self.guide_values())
 
     def sample(self, problem: Problem, n_samples: int, N: int, guide: bool = False):
         model = self.model_for(N)

@@ -279,9 +279,14 @@ class MPDSplinePlanner(LearnedPlanner):
                     limits_eps=0.03, n_eval=128, duration=10.0, lr=1.0, scale_prior=0.25, max_perturb=0.15,
                     clip_value=1.0, n_guide_steps=4, start_fraction=0.2 if self.env.name == "warehouse" else 0.3)
 
-    def make_guide(self, problem: Problem) -> SplineGuide:
+    guidance_keys = ("w_collision", "n_guide_steps")
+
+    def guide_values(self) -> dict:
         d = self.guide_defaults()
-        return SplineGuide(self.env, problem.setting, **{**d, **{k: self.options[k] for k in d if k in self.options}})
+        return {**d, **{k: self.options[k] for k in d if k in self.options}}
+
+    def make_guide(self, problem: Problem) -> SplineGuide:
+        return SplineGuide(self.env, problem.setting, **self.guide_values())
 
     def sample(self, problem: Problem, n_samples: int, N: int, guide: bool = False):
         model = self.load()
