@@ -128,6 +128,8 @@ class LearnedPlanner(Planner):
         out = super().settings(guide)
         # which model is recorded as its checkpoint id; the tag only found the file
         out["options"] = {k: v for k, v in out["options"].items() if k != "model_tag"}
+        if guide and self.guidance_keys is not None:  # a changed guidance default redoes guided rows
+            out["guide"] = self.guide_values()
         return out
 
     @classmethod

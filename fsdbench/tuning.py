@@ -140,7 +140,8 @@ def tune_guidance(method: str, env_name: str, profile: str = "cpu", queries: int
 
     cls = get_planner_class(method)
     env = get_env(env_name)
-    base = make_planner(method, env)
+    seed = 0  # the evaluation's planner seed (EvalSpec), so the rows' settings ids are these planners'
+    base = make_planner(method, env, seed=seed)
     grid = base.guidance_grid() if getattr(cls, "learned", False) else []
     if not grid:
         from fsdbench.registry import planner_names
@@ -153,13 +154,13 @@ def tune_guidance(method: str, env_name: str, profile: str = "cpu", queries: int
     now = base.guide_values()
     rows = []
     for i, values in enumerate(grid, 1):
-        options = base.guide_options(values)
-        planner = make_planner(method, env, **options)
+        options = {k: v for k, v in base.guide_options(values).items() if k != "seed"}
+        planner = make_planner(method, env, seed=seed, **options)
         label = guidance_label(values)
         if console:
             console.print(f"[bold]guidance {i}/{len(grid)}[/]: {label}")
         store = ResultStore(workdir() / "tuning" / "guidance" / f"{method}-{env_name}" / planner.settings_id(True))
-        spec = EvalSpec([env_name], [method], ["extra"], [N], queries, samples, profile=profile, stream="val",
+        spec = EvalSpec([env_name], [method], ["extra"], [N], queries, samples, seed, profile=profile, stream="val",
                         planner_options={method: options})
         run(spec, store, console=console, progress=progress)
         got = store.rows()

@@ -315,6 +315,21 @@ def test_rows_made_with_other_planner_settings_are_redone(tmp_path):
     assert store.unchecked_settings == {"dense2d/extra/fsdmp/N64"}
 
 
+def test_baselines_settings_ids_cover_their_guidance_defaults(monkeypatch):
+    """A changed guidance default of MPD or MPD-Spline (a tuned weight) redoes their guided rows and
+    leaves the prior-only rows alone."""
+    env = get_env("dense2d")
+    mpd = get_planner_class("mpd")
+    guided, prior = mpd(env).settings_id(True), mpd(env).settings_id(False)
+    monkeypatch.setattr(mpd, "guide_defaults", {**mpd.guide_defaults, "w_collision": 3e-2})
+    assert mpd(env).settings_id(True) != guided and mpd(env).settings_id(False) == prior
+    spline = get_planner_class("mpd-spline")
+    guided, prior = spline(env).settings_id(True), spline(env).settings_id(False)
+    own = spline.guide_defaults
+    monkeypatch.setattr(spline, "guide_defaults", lambda self: {**own(self), "w_collision": 30.0})
+    assert spline(env).settings_id(True) != guided and spline(env).settings_id(False) == prior
+
+
 def test_table_flags_cells_mixing_checkpoints_or_settings():
     from fsdbench.evaluation.tables import mixed_cells
 

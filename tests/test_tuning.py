@@ -93,6 +93,7 @@ def test_tune_guidance_scores_each_setting_on_validation_queries_and_resumes(smo
     assert len(stores) == MAX_SETTINGS
     rows = ResultStore(stores[0]).rows()
     assert set(rows.stream) == {"val"} and set(rows.setting) == {"extra"} and set(rows.guided) == {True}
+    assert set(rows.settings_id) == {stores[0].name} and stores[0].name in set(table.settings_id)
     dates = rows.date.tolist()
     pd.read_csv(tune_guidance("mpd-spline", "simple2d", "smoke", queries=2, samples=4, progress=False))
     assert ResultStore(stores[0]).rows().date.tolist() == dates  # nothing re-evaluated
