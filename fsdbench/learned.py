@@ -72,8 +72,17 @@ class LearnedPlanner(Planner):
     #: for every planner (docs/decisions.md: tuning-protocol)
     GUIDANCE_FACTORS = ((1 / 3, 1.0, 3.0), (1, 2))
 
+    #: environment -> the guidance values `fsdbench tune --guidance` chose for this planner's cpu
+    #: models, over its defaults (docs/decisions.md: tuning-protocol); each variant has its own
+    tuned_guidance: dict[str, dict] = {}
+
+    def tuned_guidance_values(self) -> dict:
+        """This planner's tuned guidance in its environment; a variant does not inherit its parent's
+        (it was tuned, or not, on its own models)."""
+        return dict(type(self).__dict__.get("tuned_guidance", {}).get(self.env.name, {}))
+
     def guide_values(self) -> dict:
-        """The guidance settings the planner samples with now (its defaults and options)."""
+        """The guidance settings the planner samples with now (defaults < tuned < options)."""
         raise NotImplementedError(f"{self.name} declares guidance_keys but no guide_values")
 
     def guide_options(self, values: dict) -> dict:

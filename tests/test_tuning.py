@@ -99,3 +99,20 @@ def test_tune_guidance_scores_each_setting_on_validation_queries_and_resumes(smo
     assert ResultStore(stores[0]).rows().date.tolist() == dates  # nothing re-evaluated
     with pytest.raises(UserError, match="no guidance grid"):
         tune_guidance("gpmp", "simple2d", "smoke")
+
+
+def test_tuned_guidance_is_a_planners_own_and_options_still_win(monkeypatch):
+    """A planner's tuned guidance (per environment) sits over its defaults and under its options, and
+    its `-cl` variant does not inherit it."""
+    from fsdbench.registry import get_env, make_planner
+
+    env = get_env("dense2d")
+    for parent, variant, key in (("mpd", "mpd-cl", "w_collision"), ("fsdmp", "fsdmp-cl", "weight")):
+        cls = get_planner_class(parent)
+        default = make_planner(parent, env).guide_values()[key]
+        monkeypatch.setattr(cls, "tuned_guidance", {"dense2d": {key: default * 3}})
+        assert make_planner(parent, env).guide_values()[key] == default * 3
+        assert make_planner(parent, get_env("simple2d")).guide_values()[key] != default * 3  # dense2d only
+        assert make_planner(variant, env).guide_values()[key] == default
+        chosen = make_planner(parent, env).guide_options({key: default / 3})
+        assert make_planner(parent, env, **chosen).guide_values()[key] == default / 3

@@ -107,7 +107,7 @@ class FSDMPPlanner(LearnedPlanner):
 
     def guide_config(self) -> GuideConfig:
         env_default = recipes.GUIDANCE.get(self.env.name)
-        return replace(GuideConfig(), **{**(env_default.value if env_default else {}),
+        return replace(GuideConfig(), **{**(env_default.value if env_default else {}), **self.tuned_guidance_values(),
                                          **self.options.get("guide_overrides", {})})
 
     def sampler_options(self) -> dict:

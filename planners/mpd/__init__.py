@@ -311,7 +311,8 @@ class MPDPlanner(LearnedPlanner):
     guidance_keys = ("w_collision", "n_guide_steps")
 
     def guide_values(self) -> dict:
-        return {**self.guide_defaults, **{k: self.options[k] for k in self.guide_defaults if k in self.options}}
+        return {**self.guide_defaults, **self.tuned_guidance_values(),
+                **{k: self.options[k] for k in self.guide_defaults if k in self.options}}
 
     def make_guide(self, problem: Problem, N: int) -> MPDGuide:
         return MPDGuide(self.env, problem.setting, N, **self.guide_values())

@@ -283,7 +283,7 @@ class MPDSplinePlanner(LearnedPlanner):
 
     def guide_values(self) -> dict:
         d = self.guide_defaults()
-        return {**d, **{k: self.options[k] for k in d if k in self.options}}
+        return {**d, **self.tuned_guidance_values(), **{k: self.options[k] for k in d if k in self.options}}
 
     def make_guide(self, problem: Problem) -> SplineGuide:
         return SplineGuide(self.env, problem.setting, **self.guide_values())
