@@ -86,9 +86,10 @@ def load(directory: Path) -> dict:
     return {**manifest, "ema_state_dict": state, "sha256": digest, "origin": "shipped", "path": str(directory)}
 
 
-def release(checkpoint: dict, directory: Path, precision: str, extra: dict) -> dict:
+def release(checkpoint: dict, directory: Path, precision: str, extra: dict, size_limit: bool = True) -> dict:
     """Write `checkpoint`'s EMA weights at `precision` and its manifest into `directory`
-    (atomically per file); returns the manifest."""
+    (atomically per file); returns the manifest. `size_limit`: refuse weights over MAX_FILE_BYTES
+    (what is shipped; a staging copy that is only measured need not fit)."""
     import torch
     from safetensors.torch import save_file
 
@@ -102,7 +103,7 @@ def release(checkpoint: dict, directory: Path, precision: str, extra: dict) -> d
     tmp = directory / f".{WEIGHTS}.{os.getpid()}.tmp"
     save_file(state, str(tmp))
     size = tmp.stat().st_size
-    if size > MAX_FILE_BYTES:
+    if size_limit and size > MAX_FILE_BYTES:
         tmp.unlink()
         raise UserError(f"the {precision} weights take {size / 2**20:.1f} MiB, over the "
                         f"{MAX_FILE_BYTES / 2**20:.0f} MiB a shipped file may hold")
@@ -225,7 +226,7 @@ def release_model(method: str, env_name: str, N: int | None = None, precision: s
     shutil.rmtree(staging, ignore_errors=True)
     try:
         for p in candidates:
-            release(ck, staging / p, p, {})
+            release(ck, staging / p, p, {}, size_limit=False)  # measured only: fp32 is the reference
             planner = cls(env, checkpoint=staging / p, **options)
             figures[p] = round(validation_valid_rate(planner, env, VAL_QUERIES, VAL_SAMPLES, val_N), 2)
             if console:

@@ -200,6 +200,11 @@ def test_release_ships_the_cheapest_precision_within_tolerance_and_models_lists_
     assert out.exit_code == 0 and "simple2d" in out.output and manifest["weights_sha256"][:12] in out.output
     with pytest.raises(UserError, match="without --N"):
         shipped.release_model("fsdmp", "simple2d", N=1024)
+    # fp32 over the size limit: still measured as the reference, a half precision shipped
+    monkeypatch.setattr(shipped, "PRECISION_TOLERANCE", 100.0)
+    monkeypatch.setattr(shipped, "MAX_FILE_BYTES", manifest["parameters"] * 3)
+    small = shipped.read_manifest(shipped.release_model("fsdmp", "simple2d"))
+    assert small["precision"] == "bf16" and set(small["validation_valid_rate"]["by_precision"]) == set(shipped.PRECISIONS)
 
 
 def test_reproduce_from_shipped_estimates_its_evaluation_from_the_released_rows():
