@@ -316,17 +316,17 @@ def test_rows_made_with_other_planner_settings_are_redone(tmp_path):
 
 
 def test_baselines_settings_ids_cover_their_guidance_defaults(monkeypatch):
-    """A changed guidance default of MPD or MPD-Spline (a tuned weight) redoes their guided rows and
-    leaves the prior-only rows alone."""
+    """A changed guidance default of MPD or MPD-Spline (here the hinge margin) redoes their guided
+    rows and leaves the prior-only rows alone."""
     env = get_env("dense2d")
     mpd = get_planner_class("mpd")
     guided, prior = mpd(env).settings_id(True), mpd(env).settings_id(False)
-    monkeypatch.setattr(mpd, "guide_defaults", {**mpd.guide_defaults, "w_collision": 3e-2})
+    monkeypatch.setattr(mpd, "guide_defaults", {**mpd.guide_defaults, "margin": 0.07})
     assert mpd(env).settings_id(True) != guided and mpd(env).settings_id(False) == prior
     spline = get_planner_class("mpd-spline")
     guided, prior = spline(env).settings_id(True), spline(env).settings_id(False)
     own = spline.guide_defaults
-    monkeypatch.setattr(spline, "guide_defaults", lambda self: {**own(self), "w_collision": 30.0})
+    monkeypatch.setattr(spline, "guide_defaults", lambda self: {**own(self), "margin": 0.07})
     assert spline(env).settings_id(True) != guided and spline(env).settings_id(False) == prior
 
 

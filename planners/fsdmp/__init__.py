@@ -98,6 +98,8 @@ class FSDMPPlanner(LearnedPlanner):
                 "collision_tmax": cfg.collision_loss_tmax}
 
     guidance_keys = ("weight", "extra_steps")
+    #: `fsdbench tune --guidance` on dense2d's matched-compute model (docs/decisions.md: tuning-protocol)
+    tuned_guidance = {"dense2d": {"extra_steps": 320}}
 
     def guide_values(self) -> dict:
         return asdict(self.guide_config())
@@ -212,6 +214,8 @@ class FSDMPCLPlanner(FSDMPPlanner):
     name = "fsdmp-cl"
     description = "Extension: FSD-MP trained with a collision hinge on x̂₀ added to the paper's loss"
     model_overrides = {"collision_loss": 10.0}
+    #: `fsdbench tune --guidance` on dense2d's matched-compute model (docs/decisions.md: tuning-protocol)
+    tuned_guidance = {"dense2d": {"extra_steps": 320}}
 
 
 class FSDMPClampPlanner(FSDMPPlanner):

@@ -406,6 +406,8 @@ class MPDCLPlanner(MPDPlanner):
     description = "Extension: MPD trained with the collision hinge on x̂₀ added to its loss (as fsdmp-cl)"
     table_block = "extension"
     train_defaults = {"collision_weight": 10.0}
+    #: `fsdbench tune --guidance` on dense2d's matched-compute model (docs/decisions.md: tuning-protocol)
+    tuned_guidance = {"dense2d": {"n_guide_steps": 10}}
 
 
 class MPDRetrainPlanner(MPDPlanner):
