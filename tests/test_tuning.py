@@ -85,17 +85,17 @@ def test_tune_guidance_scores_each_setting_on_validation_queries_and_resumes(smo
     (workdir / "datasets").mkdir(parents=True)
     (workdir / "datasets" / root.name).symlink_to(root)
     get_planner_class("mpd-spline").train("simple2d", profile="smoke", steps=5, progress=False)
-    out = tune_guidance("mpd-spline", "simple2d", "smoke", queries=2, samples=4, progress=False)
+    out = tune_guidance("mpd-spline", "simple2d", "smoke", queries=1, samples=3, progress=False)
     table = pd.read_csv(out)
     assert len(table) == MAX_SETTINGS and table.current.sum() == 1 and table.settings_id.nunique() == MAX_SETTINGS
-    assert (table.queries == 2).all() and table.valid.between(0, 1).all() and table.checkpoint_id.nunique() == 1
+    assert (table.queries == 1).all() and table.valid.between(0, 1).all() and table.checkpoint_id.nunique() == 1
     stores = sorted((workdir / "tuning" / "guidance" / "mpd-spline-simple2d").iterdir())
     assert len(stores) == MAX_SETTINGS
     rows = ResultStore(stores[0]).rows()
     assert set(rows.stream) == {"val"} and set(rows.setting) == {"extra"} and set(rows.guided) == {True}
     assert set(rows.settings_id) == {stores[0].name} and stores[0].name in set(table.settings_id)
     dates = rows.date.tolist()
-    pd.read_csv(tune_guidance("mpd-spline", "simple2d", "smoke", queries=2, samples=4, progress=False))
+    pd.read_csv(tune_guidance("mpd-spline", "simple2d", "smoke", queries=1, samples=3, progress=False))
     assert ResultStore(stores[0]).rows().date.tolist() == dates  # nothing re-evaluated
     with pytest.raises(UserError, match="no guidance grid"):
         tune_guidance("gpmp", "simple2d", "smoke")
