@@ -111,14 +111,7 @@ def tune(method: str, env_name: str, profile: str = "cpu", steps: int | None = N
                      "train_minutes": (info["train_seconds"] or 0) / 60,
                      "valid": got["valid"].mean(), "success": got["success"].mean(),
                      "queries": len(got), "samples": samples, "checkpoint_id": info["checkpoint_id"]})
-    table = pd.DataFrame(rows)
-    out = workdir() / "tuning" / f"{method}-{env_name}-{budget}.csv"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out, index=False)
-    if console:
-        print_tuning(table, console)
-        console.print(f"wrote {out}")
-    return out
+    return _write_scores(pd.DataFrame(rows), f"{method}-{env_name}-{budget}.csv", print_tuning, console)
 
 
 def guidance_label(values: dict) -> str:
@@ -171,12 +164,18 @@ def tune_guidance(method: str, env_name: str, profile: str = "cpu", queries: int
                      "valid": got["valid"].mean(), "success": got["success"].mean(), "queries": len(got),
                      "samples": samples, "checkpoint_id": info["checkpoint_id"],
                      "settings_id": planner.settings_id(True)})
-    table = pd.DataFrame(rows)
-    out = workdir() / "tuning" / f"{method}-{env_name}-guidance.csv"
+    return _write_scores(pd.DataFrame(rows), f"{method}-{env_name}-guidance.csv", print_guidance_tuning, console)
+
+
+def _write_scores(table, name: str, show, console) -> Path:
+    """Write a grid's scores to <workdir>/tuning/NAME and print them with `show`."""
+    from fsdbench.runtime import workdir
+
+    out = workdir() / "tuning" / name
     out.parent.mkdir(parents=True, exist_ok=True)
     table.to_csv(out, index=False)
     if console:
-        print_guidance_tuning(table, console)
+        show(table, console)
         console.print(f"wrote {out}")
     return out
 
