@@ -4,7 +4,9 @@ Every learned planner declares a small grid (`LearnedPlanner.tuning_grid`: `--se
 values, at most `MAX_SETTINGS` combinations). Each combination trains a probe model at one budget
 (`--steps` or `--budget-tflop`, the same for every planner of an environment), and is scored by the
 prior-only valid rate at N=64 on the fixed validation queries (the `val` stream; never the
-evaluation queries). The grids and the protocol are docs/decisions.md: tuning-protocol.
+evaluation queries). `tune_guidance` (`fsdbench tune --guidance`) scores a guided planner's
+guidance grid (`LearnedPlanner.guidance_grid`) with its trained model by the same rule. The grids
+and the protocol are docs/decisions.md: tuning-protocol.
 """
 
 from __future__ import annotations
@@ -115,6 +117,7 @@ def tune(method: str, env_name: str, profile: str = "cpu", steps: int | None = N
 
 
 def guidance_label(values: dict) -> str:
+    """`{"weight": 0.6667, "extra_steps": 160}` -> "weight=0.6667 extra_steps=160"."""
     return " ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in values.items())
 
 
