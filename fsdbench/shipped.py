@@ -177,9 +177,9 @@ def valid_counts(planner, env, n_queries: int, samples: int, Ns=REGEN_N) -> tupl
     return counts, seconds
 
 
-def regeneration_counts(planner, env) -> dict:
+def regeneration_counts(planner, env, Ns=REGEN_N) -> dict:
     """The figures the regeneration test re-plans: `valid_counts` of REGEN_QUERIES × REGEN_SAMPLES."""
-    return valid_counts(planner, env, REGEN_QUERIES, REGEN_SAMPLES)[0]
+    return valid_counts(planner, env, REGEN_QUERIES, REGEN_SAMPLES, Ns)[0]
 
 
 def validation_valid_rate(planner, env, queries_: int, samples: int, N: int = 64) -> float:
@@ -250,7 +250,8 @@ def release_model(method: str, env_name: str, N: int | None = None, precision: s
         "tolerance_points": PRECISION_TOLERANCE}})
     planner = cls(env, checkpoint=dest, **options)
     manifest = update_manifest(dest, parameters=sum(p.numel() for p in planner.load().parameters()), regeneration={"seed": 0, "samples": REGEN_SAMPLES,
-                                                   "valid_counts": regeneration_counts(planner, env)})
+                                                   "valid_counts": regeneration_counts(
+                                                       planner, env, (val_N,) if cls.model_per_N else REGEN_N)})
     if console:
         console.print(f"released {dest} ({manifest['precision']}, {manifest['weights_bytes'] / 1e6:.2f} MB, "
                       f"sha256 {manifest['weights_sha256'][:12]}) in {time.perf_counter() - t0:.0f} s")
