@@ -17,7 +17,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 
 WorkdirOpt = typer.Option(None, "--workdir", help="Artifacts home (default: $FSDBENCH_HOME or ./runs)")
 ExecutorOpt = typer.Option("local", "--executor", help="local | ray: where the units run (ray: one task per "
-                           "unit; pip install 'fsdbench[ray]')")
+                           "unit; pip install 'fsdbench\\[ray]')")
 RayAddressOpt = typer.Option(None, "--ray-address", help="an existing Ray cluster (default: a local Ray "
                              "instance started here)")
 DeviceOpt = typer.Option("auto", "--device", help="compute device of the learned stages: auto | cpu | cuda[:i] | mps "
@@ -542,7 +542,7 @@ def plan(method: str = typer.Option(..., "--method", help="a planner, or planner
          seed: int = typer.Option(0, "--seed"),
          sampling_steps: int = typer.Option(None, "--sampling-steps",
                                             help="denoising steps of fsdmp (and its variants) or mpd-spline (default: theirs)"),
-         out: Path = typer.Option(None, "--out", help="write the samples [samples, N, dof] to this .npy"),
+         out: Path = typer.Option(None, "--out", help="write the samples \\[samples, N, dof] to this .npy"),
          device: str = DeviceOpt, workdir: Path = WorkdirOpt):
     """Plan one query; print the valid count (validity checker) and the planning time."""
     _set_workdir(workdir)

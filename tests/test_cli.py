@@ -242,6 +242,31 @@ def test_top_level_help_is_quick(cli):
         assert cmd in res.stdout
 
 
+def test_option_help_is_shown_verbatim():
+    """Every option's help reaches `--help` as written: rich markup would swallow a bracketed
+    lower-case word such as fsdbench[ray] unless it is escaped."""
+    import re
+
+    import typer.main
+    from typer.testing import CliRunner
+
+    from fsdbench.cli import app
+
+    def squash(text: str) -> str:
+        return re.sub(r"[\s│]", "", text)
+
+    group = typer.main.get_command(app)
+    runner = CliRunner(env={"COLUMNS": "240"})
+    checked = 0
+    for name, command in group.commands.items():
+        rendered = squash(runner.invoke(app, [name, "--help"]).output)
+        for param in command.params:
+            if getattr(param, "help", None):
+                assert squash(param.help.replace("\\[", "[")) in rendered, (name, param.help)
+                checked += 1
+    assert checked > 50
+
+
 def test_help_does_not_import_heavy_modules(cli):
     code = textwrap.dedent("""
         import sys
