@@ -213,3 +213,24 @@ def test_distance_grid_bounds_hold_the_distance(name):
     sdf = signed_distance(pts.double(), obstacles.tensors(F64))
     assert ((lower.double() <= sdf) & (sdf <= upper.double()))[covered].all()
     assert torch.isinf(upper[~covered]).all() and torch.isinf(lower[~covered]).all()
+
+
+def test_distance_grid_cache_reproduces_the_tabulation_and_a_corrupt_file_is_rebuilt(tmp_path):
+    """A grid read back from its cache file equals a fresh tabulation; another obstacle set or dtype
+    gets its own file; a truncated file is detected and tabulated again, not used."""
+    env = get_env("warehouse")
+    lo, hi = env.workspace_arrays()
+    fresh = DistanceGrid(env.obstacles("extra"), lo, hi, 0.05)
+    first = DistanceGrid(env.obstacles("extra"), lo, hi, 0.05, cache_dir=tmp_path)
+    files = list(tmp_path.glob("sdf-grid-*.npz"))
+    assert len(files) == 1
+    cached = DistanceGrid(env.obstacles("extra"), lo, hi, 0.05, cache_dir=tmp_path)
+    assert torch.equal(cached.values, fresh.values) and torch.equal(first.values, fresh.values)
+    DistanceGrid(env.obstacles("train"), lo, hi, 0.05, cache_dir=tmp_path)
+    DistanceGrid(env.obstacles("extra"), lo, hi, 0.05, dtype=F64, cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("sdf-grid-*.npz"))) == 3
+    files[0].write_bytes(files[0].read_bytes()[:1000])
+    rebuilt = DistanceGrid(env.obstacles("extra"), lo, hi, 0.05, cache_dir=tmp_path)
+    assert torch.equal(rebuilt.values, fresh.values)
+    again = DistanceGrid(env.obstacles("extra"), lo, hi, 0.05, cache_dir=tmp_path)  # the rewritten file
+    assert torch.equal(again.values, fresh.values)

@@ -159,7 +159,9 @@ class DistanceGrid:
     evaluated analytically. The verdict is therefore identical to the analytic test.
     """
 
-    def __init__(self, obstacles: ObstacleSet, lower, upper, cell: float, dtype=None):
+    FORMAT = 1  # the layout of the cache file; a change invalidates the cache files
+
+    def __init__(self, obstacles: ObstacleSet, lower, upper, cell: float, dtype=None, cache_dir=None):
         import torch
 
         self.obst64 = obstacles.tensors(torch.float64)
@@ -170,11 +172,7 @@ class DistanceGrid:
         self.shape = torch.ceil((hi - lo) / cell).long()
         self.lo, self.cell = lo.to(self.dtype), float(cell)
         self.half_diag = 0.5 * cell * float(len(self.shape)) ** 0.5 + 1e-5  # + float32 slack
-        axes = [lo[d] + (torch.arange(int(self.shape[d]), dtype=torch.float64) + 0.5) * cell
-                for d in range(len(self.shape))]
-        pts = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, len(self.shape))
-        vals = torch.cat([signed_distance(pts[i:i + 65536], self.obst64) for i in range(0, len(pts), 65536)])
-        self.values = vals.clamp(max=1e3).to(self.dtype)
+        self.values = self._cached_values(obstacles, lo, cache_dir) if cache_dir else self._tabulate(lo)
         strides = torch.ones(len(self.shape), dtype=torch.long)
         for d in range(len(self.shape) - 2, -1, -1):
             strides[d] = strides[d + 1] * self.shape[d + 1]
@@ -187,6 +185,45 @@ class DistanceGrid:
         self.inv_cell = 1.0 / self.cell
         self.shape_list = [float(n) for n in self.shape]
         self.stride_list = [float(n) for n in strides]
+
+    def _tabulate(self, lo):
+        """The SDF at every cell centre, in float64, stored in the grid's dtype."""
+        import torch
+
+        axes = [lo[d] + (torch.arange(int(self.shape[d]), dtype=torch.float64) + 0.5) * self.cell
+                for d in range(len(self.shape))]
+        pts = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, len(self.shape))
+        vals = torch.cat([signed_distance(pts[i:i + 65536], self.obst64) for i in range(0, len(pts), 65536)])
+        return vals.clamp(max=1e3).to(self.dtype)
+
+    def _cached_values(self, obstacles: ObstacleSet, lo, cache_dir):
+        """`_tabulate`, kept in cache_dir/sdf-grid-<key>.npz keyed by the obstacles, the grid and
+        the dtype: tabulating a Panda workspace is most of a short check's cost (docs/decisions.md:
+        checker-speed). A file that fails its checksum or its key is tabulated again, not used."""
+        import contextlib
+        import hashlib
+        from pathlib import Path
+
+        import torch
+
+        from fsdbench.data.storage import load_arrays, save_arrays
+        from fsdbench.errors import CorruptArtifact
+
+        arrays = obstacles.arrays()
+        tag = repr((self.FORMAT, str(self.dtype), lo.tolist(), self.shape.tolist(), self.cell)).encode()
+        key = hashlib.sha256(tag + b"".join(arrays[k].tobytes() for k in sorted(arrays))).hexdigest()[:16]
+        path = Path(cache_dir) / f"sdf-grid-{key}.npz"
+        n = int(torch.prod(self.shape))
+        if path.exists():
+            with contextlib.suppress(CorruptArtifact, KeyError):
+                got, meta = load_arrays(path)
+                values = torch.from_numpy(got["values"])
+                if meta.get("key") == key and values.shape == (n,) and values.dtype == self.dtype:
+                    return values.to(self.lo.device)
+        values = self._tabulate(lo)
+        with contextlib.suppress(OSError):  # a read-only cache only costs the next start-up
+            save_arrays(path, {"values": values.cpu().numpy()}, {"key": key})
+        return values
 
     def covers(self, lowest, highest):
         """Bool [m]: every point of a set lies in the grid, from its per-axis extremes [m, D]."""

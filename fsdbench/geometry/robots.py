@@ -10,7 +10,6 @@ import contextlib
 import hashlib
 import io
 import os
-import tempfile
 from functools import cached_property
 from importlib import resources
 from pathlib import Path
@@ -506,11 +505,13 @@ class ChainKinematics:
         longest = max(float(torch.tensor(off, dtype=torch.float64).norm()) for _, off in spheres)
         self.reach_centre, self.reach_radius = fixed[:3, 3].cpu().numpy(), reach + longest
 
-    FORMAT = 1  # the layout of save(); a change invalidates the cache files
+    FORMAT = 2  # the layout of save(); a change invalidates the cache files
 
     def save(self, path, key: str) -> None:
-        """Write the constants (float64) and `key` to an .npz file, atomically."""
-        arrays = {"key": np.array(key), "n_spheres": np.array(self.n_spheres),
+        """Write the constants (float64) and `key` to a checksummed .npz file, atomically."""
+        from fsdbench.data.storage import save_arrays
+
+        arrays = {"n_spheres": np.array(self.n_spheres),
                   "reach_centre": np.asarray(self.reach_centre, dtype=np.float64),
                   "reach_radius": np.array(self.reach_radius, dtype=np.float64),
                   "joints": np.array([j for j, _, _, _ in self.steps], dtype=np.int64),
@@ -520,40 +521,33 @@ class ChainKinematics:
         arrays.update({f"block{i}": b.cpu().numpy() for i, (_, _, b, _) in enumerate(self.steps)})
         if self.last is not None:
             arrays["last"] = self.last.cpu().numpy()
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        save_arrays(Path(path), arrays, {"key": key})
 
     @classmethod
     def load(cls, path, key: str) -> ChainKinematics:
         """The constants save() wrote; ValueError unless the file holds `key` and a consistent chain."""
         import torch
 
+        from fsdbench.data.storage import load_arrays
+
         device = torch.get_default_device()
-        with np.load(path, allow_pickle=False) as z:
-            if str(z["key"]) != key:
-                raise ValueError(f"{path}: holds another chain")
-            kin = cls.__new__(cls)
-            joints, kinds, signs, emits = z["joints"], z["kinds"], z["signs"], z["emits"]
-            kin.steps = []
-            for i, (j, k, s, e) in enumerate(zip(joints, kinds, signs, emits, strict=True)):
-                block = torch.from_numpy(z[f"block{i}"].astype(np.float64)).to(device)
-                width = {"z": 4, "axis": 10, "fixed": 4}[str(k)] + int(e)
-                if block.shape != (3, width):
-                    raise ValueError(f"{path}: block {i} has shape {tuple(block.shape)}, not (3, {width})")
-                kin.steps.append((int(j), (str(k), float(s)), block, int(e)))
-            kin.last = torch.from_numpy(z["last"].astype(np.float64)).to(device) if "last" in z else None
-            if (kin.last is not None and kin.last.ndim != 2) or z["reach_centre"].shape != (3,):
-                raise ValueError(f"{path}: malformed constants")
-            kin.n_spheres = int(z["n_spheres"])
-            kin.reach_centre, kin.reach_radius = z["reach_centre"].copy(), float(z["reach_radius"])
+        z, meta = load_arrays(Path(path))  # CorruptArtifact if truncated or altered
+        if meta.get("key") != key:
+            raise ValueError(f"{path}: holds another chain")
+        kin = cls.__new__(cls)
+        joints, kinds, signs, emits = z["joints"], z["kinds"], z["signs"], z["emits"]
+        kin.steps = []
+        for i, (j, k, s, e) in enumerate(zip(joints, kinds, signs, emits, strict=True)):
+            block = torch.from_numpy(z[f"block{i}"].astype(np.float64)).to(device)
+            width = {"z": 4, "axis": 10, "fixed": 4}[str(k)] + int(e)
+            if block.shape != (3, width):
+                raise ValueError(f"{path}: block {i} has shape {tuple(block.shape)}, not (3, {width})")
+            kin.steps.append((int(j), (str(k), float(s)), block, int(e)))
+        kin.last = torch.from_numpy(z["last"].astype(np.float64)).to(device) if "last" in z else None
+        if (kin.last is not None and kin.last.ndim != 2) or z["reach_centre"].shape != (3,):
+            raise ValueError(f"{path}: malformed constants")
+        kin.n_spheres = int(z["n_spheres"])
+        kin.reach_centre, kin.reach_radius = z["reach_centre"].copy(), float(z["reach_radius"])
         if sum(e for *_, e in kin.steps) + (0 if kin.last is None else kin.last.shape[1]) != kin.n_spheres:
             raise ValueError(f"{path}: sphere count does not add up")
         kin._blocks = {}

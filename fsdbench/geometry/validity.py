@@ -114,6 +114,7 @@ class ValidityChecker:
         """Tabulated-SDF accelerator (built lazily; the verdict stays exact, see DistanceGrid)."""
         if self._grid is None:
             from fsdbench.geometry.primitives import DistanceGrid
+            from fsdbench.runtime import workdir
 
             # the workspace and every place the robot's spheres can reach: configurations whose
             # spheres leave the grid take the analytic path for all their spheres
@@ -122,7 +123,7 @@ class ValidityChecker:
             pad = 0.1
             lo, hi = np.minimum(lo, reach_lo) - pad, np.maximum(hi, reach_hi) + pad
             cell = 0.005 if self.robot.workspace_dim == 2 else GRID_CELL_3D
-            self._grid = DistanceGrid(self.obstacles, lo, hi, cell, self.dtype)
+            self._grid = DistanceGrid(self.obstacles, lo, hi, cell, self.dtype, cache_dir=workdir() / "cache")
         return self._grid
 
     # ---- configurations -------------------------------------------------------------------------
