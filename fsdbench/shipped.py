@@ -133,17 +133,20 @@ def shipped_models() -> list[tuple[Path, dict]]:
     return [(p.parent, read_manifest(p.parent)) for p in sorted(root().glob(f"*/*/{MANIFEST}"))]
 
 
-def shipped_flops() -> dict[str, float]:
-    """checkpoint id -> training FLOPs of every shipped model, under both ids its rows may carry (its
+def shipped_ids() -> dict[str, dict]:
+    """checkpoint id -> manifest of every shipped model, under both ids its rows may carry (its
     weights' and its work-directory original's, as `backed_cells`)."""
     out = {}
     for _, m in shipped_models():
-        flops = (m.get("budget") or {}).get("flops")
-        if flops:
-            for ck in (m.get("weights_sha256", "")[:16], m.get("source_checkpoint")):
-                if ck:
-                    out[ck] = float(flops)
+        for ck in (m.get("weights_sha256", "")[:16], m.get("source_checkpoint")):
+            if ck:
+                out[ck] = m
     return out
+
+
+def shipped_flops() -> dict[str, float]:
+    """checkpoint id -> training FLOPs of every shipped model that records them (`shipped_ids`)."""
+    return {ck: float(m["budget"]["flops"]) for ck, m in shipped_ids().items() if (m.get("budget") or {}).get("flops")}
 
 
 def host_cpu() -> str:

@@ -169,6 +169,19 @@ def _hand_rows():
     return pd.DataFrame(recs)
 
 
+def test_models_note_marks_cells_whose_model_is_not_shipped():
+    """The note under Table I names each cell's model and says where results/models lacks it."""
+    from fsdbench.shipped import shipped_ids
+
+    shipped = next(ck for ck, m in shipped_ids().items() if m["env"] == "simple2d" and m["method"] == "fsdmp")
+    rows = _hand_rows().assign(checkpoint_id="0123456789abcdef", checkpoint_step=100)
+    rows.loc[rows.method == "fsdmp", "checkpoint_id"] = shipped
+    md = render(rows, "benchmark", "md")
+    note = {line.split(" | ")[1]: line.split(" | ")[-1].rstrip(" |") for line in md.splitlines()
+            if line.startswith("| Simple2D | ") and " × " in line}
+    assert note == {"FSD-MP": shipped, "MPD": "0123456789abcdef (not shipped)"}
+
+
 def test_compare_table_puts_each_cell_next_to_the_paper():
     from fsdbench.evaluation.tables import compare_table
 

@@ -326,14 +326,15 @@ def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bo
 
 def models_note(agg: pd.DataFrame, which: str, include_probes: bool = False) -> str:
     """Under a Markdown table: per (env, method), the queries × samples of its cells, the training
-    steps and compute (TFLOP, from the shipped model's manifest; "--": not shipped) and the
-    checkpoint id of its model."""
-    from fsdbench.shipped import shipped_flops
+    steps and compute (TFLOP, from the shipped model's manifest; "--": not recorded) and the
+    checkpoint id of its model, marked "not shipped" where results/models lacks it (such cells
+    cannot be regenerated from a clone)."""
+    from fsdbench.shipped import shipped_flops, shipped_ids
 
     cells = long_csv(agg, which, include_probes)
     if not len(cells):
         return ""
-    flops = shipped_flops()
+    flops, shipped = shipped_flops(), shipped_ids()
     lines = ["| Env | Method | queries × samples per cell | training steps | training TFLOP | model |",
              "|---|---|---|---|---|---|"]
     order = {e: i for i, e in enumerate(ENVS)}
@@ -343,9 +344,10 @@ def models_note(agg: pd.DataFrame, which: str, include_probes: bool = False) -> 
         ids = sorted({m for ms in g.model if ms for m in ms.split("+")})
         tflop = ", ".join(f"{flops[m] / 1e12:.2f}" if m in flops else "--" for m in ids) or "--"
         lines.append(f"| {ENV_TITLES.get(env, env)} | {method_title(method)} | {', '.join(per)} | {steps} | "
-                     f"{tflop} | {', '.join(ids or ['none (no training)'])} |")
+                     f"{tflop} | {', '.join([m if m in shipped else f'{m} (not shipped)' for m in ids] or ['none (no training)'])} |")
     return ("\nEach cell's queries, samples, training budget (TFLOP: the shipped model's manifest) and model "
-            "(checkpoint id):\n\n" + "\n".join(lines) + "\n")
+            "(checkpoint id; 'not shipped': results/models lacks it, so the cell cannot be regenerated from a "
+            "clone):\n\n" + "\n".join(lines) + "\n")
 
 
 def endpoint_clearance_split(rows: pd.DataFrame, clearance: float) -> pd.DataFrame:
