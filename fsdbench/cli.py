@@ -340,7 +340,7 @@ def _print_stats(console, name, root, st):
     t = Table(title=f"dataset {root.name}")
     t.add_column("quantity")
     t.add_column("value")
-    for k in ("contexts", "generated", "kept", "rrt_failures", "gpmp_failures"):
+    for k in ("contexts", "generated", "kept", "rrt_failures", "gpmp_failures", "rrt_capped"):
         t.add_row(k, str(st[k]))
     t.add_row("kept fraction", f"{st['kept_fraction']:.1%}")
     t.add_row("path length mean ± std", f"{st['path_length_mean']:.3f} ± {st['path_length_std']:.3f}")
@@ -359,6 +359,10 @@ def _print_stats(console, name, root, st):
         t.add_row(f"validation queries a straight line solves (first {st['queries_counted']}, train setting)",
                   f"{st['queries_straight_line_valid']:.1%}")
     console.print(t)
+    if st["rrt_capped"]:
+        console.print(f"[yellow]note:[/] {st['rrt_capped']} RRTConnect run(s) stopped at the wall-clock cap "
+                      "(rrt_time_limit), not the iteration count: their contexts depend on the host's speed and "
+                      "load, so a rebuild may keep other trajectories (docs/datasets.md)")
 
 
 @app.command()

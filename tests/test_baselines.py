@@ -231,6 +231,18 @@ def test_ompl_rrtconnect_planner(N):
     assert ValidityChecker(env, "extra").check(out).valid.all()
 
 
+def test_rrtconnect_says_when_the_wall_clock_cap_stopped_it():
+    """A run stopped by the iteration count is host-independent; one stopped by the time cap is
+    marked `capped` (the dataset counts those, docs/datasets.md)."""
+    env = get_env("simple2d")
+    rrt, cfg = get_planner_class("ompl-rrtconnect")(env, seed=0)._setup("extra")
+    solved = rrt.solve(Q_S, Q_G, cfg.rrt_max_iterations, 60.0)
+    assert solved.path is not None and not solved.capped
+    assert not rrt.solve(Q_S, Q_G, 0, 60.0).capped  # the iteration count stopped it
+    timed_out = rrt.solve(Q_S, Q_G, 10**9, 0.0)
+    assert timed_out.capped and timed_out.path is None
+
+
 # ---- GPMP ------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("N", [64, 128])
 def test_gpmp_planner(N):

@@ -120,11 +120,12 @@ def generate_context(env_name: str, cfg: DatasetConfig, ctx: int) -> dict:
     rrt = RRTConnectPlanner(robot.q_lower, robot.q_upper,
                             _state_checker(env, "train", clearance, cutoff),
                             cutoff.segment_valid, cfg.rrt_range)
-    inits, rrt_failures, rrt_seconds = [], 0, []
+    inits, rrt_failures, rrt_capped, rrt_seconds = [], 0, 0, []
     for _ in range(cfg.per_context):
         res = rrt.solve(q_start, q_goal, cfg.rrt_max_iterations, cfg.rrt_time_limit,
                         simplify="shortcut" if cfg.rrt_simplify else None)
         rrt_seconds.append(res.seconds)
+        rrt_capped += res.capped
         if res.path is None:
             rrt_failures += 1  # as MPD: a failed run starts GPMP from the straight line
             res_path = np.stack([q_start, q_goal])
@@ -153,6 +154,7 @@ def generate_context(env_name: str, cfg: DatasetConfig, ctx: int) -> dict:
     }
     meta = {
         "context": ctx, "seed": seed, "generated": cfg.per_context, "rrt_failures": rrt_failures,
+        "rrt_capped": rrt_capped,
         "gpmp_failures": int((~valid).sum()), "kept": int(valid.sum()), "timings": timings,
         "rrt_seconds": rrt_seconds, "gpmp_iterations": [int(r.iterations) for r in results],
     }
@@ -388,6 +390,8 @@ class Dataset:
             "kept_fraction": kept / gen if gen else 0.0,
             "rrt_failures": sum(c["rrt_failures"] for c in self.contexts),
             "gpmp_failures": sum(c["gpmp_failures"] for c in self.contexts),
+            # runs the wall-clock cap stopped (contexts written before it was recorded count 0)
+            "rrt_capped": sum(c.get("rrt_capped", 0) for c in self.contexts),
             "path_length_mean": float(lengths.mean()) if len(lengths) else float("nan"),
             "path_length_std": float(lengths.std()) if len(lengths) else float("nan"),
             "path_length_min": float(lengths.min()) if len(lengths) else float("nan"),

@@ -6,7 +6,8 @@ that checks every configuration along the edge at the checker's C-space step, al
 Determinism: OMPL seeds every RNG instance from one process-wide generator that can only be seeded
 before the first RNG exists, so a caller that needs reproducible paths runs each context in a fresh
 process and calls `seed_ompl` first (see fsdbench.data.dataset). Termination is by a planner-loop
-iteration count (deterministic), with a wall-clock cap as a safety net.
+iteration count (deterministic), with a wall-clock cap as a safety net; a run the cap stopped
+depends on the host's speed and says so (`RRTResult.capped`).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ class RRTResult:
     seconds: float
     iterations: int
     edge_checks: int
+    capped: bool = False  # stopped by the wall-clock cap, not the iteration count: host-dependent
 
 
 class RRTConnectPlanner:
@@ -97,9 +99,14 @@ class RRTConnectPlanner:
         t0 = time.perf_counter()
         deadline = t0 + time_limit
 
+        capped = [False]
+
         def stop() -> bool:
             count[0] += 1
-            return count[0] > max_iterations or time.perf_counter() > deadline
+            if count[0] > max_iterations:
+                return True
+            capped[0] = time.perf_counter() > deadline
+            return capped[0]
 
         self.edge_checks = 0
         self.ss.solve(ob.PlannerTerminationCondition(stop))
@@ -115,4 +122,4 @@ class RRTConnectPlanner:
             elif simplify is not None:
                 raise ValueError(f"simplify must be None, 'shortcut' or 'max', got {simplify!r}")
             path = np.array([[p.getState(i)[j] for j in range(self.dof)] for i in range(p.getStateCount())])
-        return RRTResult(path, time.perf_counter() - t0, count[0], self.edge_checks)
+        return RRTResult(path, time.perf_counter() - t0, count[0], self.edge_checks, capped[0])
