@@ -55,5 +55,22 @@ def load_arrays(path: Path) -> tuple[dict[str, np.ndarray], dict]:
     return arrays, meta
 
 
+def cached_arrays(path: Path, key: str, build) -> dict[str, np.ndarray]:
+    """Derived arrays kept in `path`: read back when the file is intact and holds `key`, else
+    `build()` (a dict of arrays), written atomically; a location that cannot be written only costs
+    the rebuild next time."""
+    import contextlib
+
+    if path.exists():
+        with contextlib.suppress(CorruptArtifact):
+            arrays, meta = load_arrays(path)
+            if meta.get("key") == key:
+                return arrays
+    arrays = build()
+    with contextlib.suppress(OSError):
+        save_arrays(path, arrays, {"key": key})
+    return arrays
+
+
 def write_json(path: Path, obj: dict) -> None:
     atomic_write_bytes(path, (json.dumps(obj, indent=2, default=str) + "\n").encode())

@@ -329,12 +329,13 @@ def models_note(agg: pd.DataFrame, which: str, include_probes: bool = False) -> 
     steps and compute (TFLOP, from the shipped model's manifest; "--": not recorded) and the
     checkpoint id of its model, marked "not shipped" where results/models lacks it (such cells
     cannot be regenerated from a clone)."""
-    from fsdbench.shipped import shipped_flops, shipped_ids
+    from fsdbench.shipped import shipped_ids
 
     cells = long_csv(agg, which, include_probes)
     if not len(cells):
         return ""
-    flops, shipped = shipped_flops(), shipped_ids()
+    shipped = shipped_ids()
+    flops = {ck: m["budget"]["flops"] for ck, m in shipped.items() if (m.get("budget") or {}).get("flops")}
     lines = ["| Env | Method | queries × samples per cell | training steps | training TFLOP | model |",
              "|---|---|---|---|---|---|"]
     order = {e: i for i, e in enumerate(ENVS)}

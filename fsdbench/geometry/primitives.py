@@ -200,30 +200,19 @@ class DistanceGrid:
         """`_tabulate`, kept in cache_dir/sdf-grid-<key>.npz keyed by the obstacles, the grid and
         the dtype: tabulating a Panda workspace is most of a short check's cost (docs/decisions.md:
         checker-speed). A file that fails its checksum or its key is tabulated again, not used."""
-        import contextlib
         import hashlib
         from pathlib import Path
 
         import torch
 
-        from fsdbench.data.storage import load_arrays, save_arrays
-        from fsdbench.errors import CorruptArtifact
+        from fsdbench.data.storage import cached_arrays
 
         arrays = obstacles.arrays()
         tag = repr((self.FORMAT, str(self.dtype), lo.tolist(), self.shape.tolist(), self.cell)).encode()
         key = hashlib.sha256(tag + b"".join(arrays[k].tobytes() for k in sorted(arrays))).hexdigest()[:16]
-        path = Path(cache_dir) / f"sdf-grid-{key}.npz"
-        n = int(torch.prod(self.shape))
-        if path.exists():
-            with contextlib.suppress(CorruptArtifact, KeyError):
-                got, meta = load_arrays(path)
-                values = torch.from_numpy(got["values"])
-                if meta.get("key") == key and values.shape == (n,) and values.dtype == self.dtype:
-                    return values.to(self.lo.device)
-        values = self._tabulate(lo)
-        with contextlib.suppress(OSError):  # a read-only cache only costs the next start-up
-            save_arrays(path, {"values": values.cpu().numpy()}, {"key": key})
-        return values
+        got = cached_arrays(Path(cache_dir) / f"sdf-grid-{key}.npz", key,
+                            lambda: {"values": self._tabulate(lo).cpu().numpy()})
+        return torch.from_numpy(got["values"]).to(self.lo.device)
 
     def covers(self, lowest, highest):
         """Bool [m]: every point of a set lies in the grid, from its per-axis extremes [m, D]."""

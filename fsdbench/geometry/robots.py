@@ -12,7 +12,6 @@ import io
 import os
 from functools import cached_property
 from importlib import resources
-from pathlib import Path
 
 import numpy as np
 
@@ -241,6 +240,7 @@ class Panda(Robot):
         load or to match its key is rebuilt, not used."""
         from importlib.metadata import version
 
+        from fsdbench.data.storage import cached_arrays
         from fsdbench.runtime import torch_setup, workdir
 
         torch = torch_setup()
@@ -249,15 +249,11 @@ class Panda(Robot):
                torch.__version__, version("pytorch-kinematics"))
         key = hashlib.sha256(self.urdf_bytes() + repr(tag).encode()).hexdigest()[:16]
         path = workdir() / "cache" / f"panda-kinematics-{key}.npz"
-        if path.exists():
-            try:
-                return ChainKinematics.load(path, key)
-            except Exception:  # any failure to read it back means a corrupt file: rebuilt below
-                pass
-        kin = ChainKinematics(self.chain, PANDA_FRAMES, spheres)
-        with contextlib.suppress(OSError):  # a read-only workdir only costs the next start-up
-            kin.save(path, key)
-        return kin
+        arrays = cached_arrays(path, key, lambda: ChainKinematics(self.chain, PANDA_FRAMES, spheres).to_arrays())
+        try:
+            return ChainKinematics.from_arrays(arrays)
+        except ValueError:  # an intact file of malformed constants: parse again
+            return ChainKinematics(self.chain, PANDA_FRAMES, spheres)
 
     def links(self, q) -> dict:
         mats = self.frame_matrices(q, PANDA_ALL_FRAMES)
@@ -505,12 +501,10 @@ class ChainKinematics:
         longest = max(float(torch.tensor(off, dtype=torch.float64).norm()) for _, off in spheres)
         self.reach_centre, self.reach_radius = fixed[:3, 3].cpu().numpy(), reach + longest
 
-    FORMAT = 2  # the layout of save(); a change invalidates the cache files
+    FORMAT = 2  # the layout of to_arrays(); a change invalidates the cache files
 
-    def save(self, path, key: str) -> None:
-        """Write the constants (float64) and `key` to a checksummed .npz file, atomically."""
-        from fsdbench.data.storage import save_arrays
-
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The constants (float64) as named arrays, for the cache file."""
         arrays = {"n_spheres": np.array(self.n_spheres),
                   "reach_centre": np.asarray(self.reach_centre, dtype=np.float64),
                   "reach_radius": np.array(self.reach_radius, dtype=np.float64),
@@ -521,19 +515,14 @@ class ChainKinematics:
         arrays.update({f"block{i}": b.cpu().numpy() for i, (_, _, b, _) in enumerate(self.steps)})
         if self.last is not None:
             arrays["last"] = self.last.cpu().numpy()
-        save_arrays(Path(path), arrays, {"key": key})
+        return arrays
 
     @classmethod
-    def load(cls, path, key: str) -> ChainKinematics:
-        """The constants save() wrote; ValueError unless the file holds `key` and a consistent chain."""
+    def from_arrays(cls, z: dict[str, np.ndarray]) -> ChainKinematics:
+        """The chain to_arrays() wrote; ValueError unless the constants are consistent."""
         import torch
 
-        from fsdbench.data.storage import load_arrays
-
         device = torch.get_default_device()
-        z, meta = load_arrays(Path(path))  # CorruptArtifact if truncated or altered
-        if meta.get("key") != key:
-            raise ValueError(f"{path}: holds another chain")
         kin = cls.__new__(cls)
         joints, kinds, signs, emits = z["joints"], z["kinds"], z["signs"], z["emits"]
         kin.steps = []
@@ -541,15 +530,15 @@ class ChainKinematics:
             block = torch.from_numpy(z[f"block{i}"].astype(np.float64)).to(device)
             width = {"z": 4, "axis": 10, "fixed": 4}[str(k)] + int(e)
             if block.shape != (3, width):
-                raise ValueError(f"{path}: block {i} has shape {tuple(block.shape)}, not (3, {width})")
+                raise ValueError(f"block {i} has shape {tuple(block.shape)}, not (3, {width})")
             kin.steps.append((int(j), (str(k), float(s)), block, int(e)))
         kin.last = torch.from_numpy(z["last"].astype(np.float64)).to(device) if "last" in z else None
         if (kin.last is not None and kin.last.ndim != 2) or z["reach_centre"].shape != (3,):
-            raise ValueError(f"{path}: malformed constants")
+            raise ValueError("malformed constants")
         kin.n_spheres = int(z["n_spheres"])
         kin.reach_centre, kin.reach_radius = z["reach_centre"].copy(), float(z["reach_radius"])
         if sum(e for *_, e in kin.steps) + (0 if kin.last is None else kin.last.shape[1]) != kin.n_spheres:
-            raise ValueError(f"{path}: sphere count does not add up")
+            raise ValueError("sphere count does not add up")
         kin._blocks = {}
         return kin
 
