@@ -228,6 +228,14 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
             simplify: bool = typer.Option(None, "--simplify/--no-simplify",
                                           help="shortcut each RRTConnect path (OMPL reduceVertices, partialShortcutPath) before GPMP "
                                                "(default: the profile's)"),
+            gpmp_iters: int = typer.Option(None, "--gpmp-iters", help="at most this many GPMP iterations "
+                                                                       "(default: the profile's, 100)"),
+            gpmp_sigma_gp: float = typer.Option(None, "--gpmp-sigma-gp",
+                                                help="GPMP's GP prior sigma, Q_c = sigma^2 I; smaller: smoother "
+                                                     "paths (default: the reference's, 0.01 point mass / 0.1 Panda)"),
+            gpmp_tol: float = typer.Option(None, "--gpmp-tol",
+                                           help="GPMP stops when the relative error decrease is below this; 0 "
+                                                "runs every --gpmp-iters iteration (default 0.001)"),
             workers: int = typer.Option(1, "--workers", help="processes"),
             shard: str = typer.Option(None, "--shard", help="i/n: build the i-th of n disjoint parts"),
             stats: bool = typer.Option(False, "--stats", help="print statistics of the existing dataset"),
@@ -247,7 +255,8 @@ def dataset(env: str = typer.Option(..., "--env", help="environment name or 'all
 
         cfg = get_env(name).dataset_config(profile, contexts=contexts, per_context=per_context, seed=seed,
                                            clearance=clearance, gpmp_clearance=gpmp_clearance,
-                                           rrt_simplify=simplify)
+                                           rrt_simplify=simplify, gpmp_max_iters=gpmp_iters,
+                                           gpmp_sigma_gp=gpmp_sigma_gp, gpmp_relative_tol=gpmp_tol)
         root = ds_mod.dataset_dir(name, cfg)
         if not (stats or plot or export):
             ds_mod.build(name, cfg, workers=workers, shard=shard, console=console, executor=run_on)

@@ -107,6 +107,11 @@ class DatasetConfig:
     # as the MPD-Splines data pipeline does (mpd-splines-reference §4; docs/decisions.md:
     # expert-datasets). Off: MPD's pipeline, which has no shortcutting.
     rrt_simplify: bool = False
+    # GPMP's GP smoothness prior (Q_c = sigma^2 I) and its stopping tolerance (relative error
+    # decrease); None: the robot's (`GPMPConfig.for_robot`). A smaller sigma gives smoother paths;
+    # tolerance 0 runs all `gpmp_max_iters` iterations, as the reference's fixed 500 steps.
+    gpmp_sigma_gp: float | None = None
+    gpmp_relative_tol: float | None = None
 
     @classmethod
     def for_env(cls, profile: str, robot_name: str, **overrides) -> DatasetConfig:
@@ -124,6 +129,11 @@ class DatasetConfig:
             raise UserError("--contexts must be at least 1")
         if "per_context" in overrides and overrides["per_context"] < 1:
             raise UserError("--per-context must be at least 1")
+        for key, flag in (("gpmp_max_iters", "--gpmp-iters"), ("gpmp_sigma_gp", "--gpmp-sigma-gp")):
+            if key in overrides and not overrides[key] > 0:
+                raise UserError(f"{flag} must be positive, got {overrides[key]}")
+        if "gpmp_relative_tol" in overrides and not 0.0 <= overrides["gpmp_relative_tol"] < 1.0:
+            raise UserError(f"--gpmp-tol must lie in [0, 1), got {overrides['gpmp_relative_tol']}")
         for key in ("clearance", "gpmp_clearance"):
             if key in overrides and not 0.0 <= overrides[key] <= 0.2:
                 raise UserError(f"--{key.replace('_', '-')} must lie in [0, 0.2] (a margin beyond the robot's "

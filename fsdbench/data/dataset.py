@@ -46,8 +46,9 @@ def config_key(cfg: DatasetConfig) -> str:
     """Hash of everything that determines a context's content (not the number of contexts)."""
     d = asdict(cfg)
     d.pop("contexts")
-    for key in ("clearance", "gpmp_clearance", "rrt_simplify"):  # added later: datasets built before
-        if d[key] in (None, False):                                 # them keep their key
+    # added later: datasets built before them keep their key
+    for key in ("clearance", "gpmp_clearance", "rrt_simplify", "gpmp_sigma_gp", "gpmp_relative_tol"):
+        if d.get(key) is None or d.get(key) is False:  # not `in (None, False)`: 0.0 == False
             d.pop(key)
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:8]
 
@@ -135,8 +136,10 @@ def generate_context(env_name: str, cfg: DatasetConfig, ctx: int) -> dict:
     timings["rrt"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    tuned = {k: v for k, v in (("sigma_gp", cfg.gpmp_sigma_gp), ("relative_error_tol", cfg.gpmp_relative_tol))
+             if v is not None}
     gcfg = gpmp.GPMPConfig.for_robot(robot.name, n_support=cfg.n_support, max_iters=cfg.gpmp_max_iters,
-                                     obst_eps=hinge_clearance)
+                                     obst_eps=hinge_clearance, **tuned)
     results = [gpmp.optimize(env, "train", q_start, q_goal, init, gcfg) for init in inits]
     pos = np.stack([r.positions for r in results])
     vel = np.stack([r.velocities for r in results])
