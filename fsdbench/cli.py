@@ -914,9 +914,15 @@ def plot(what: str = typer.Argument("all", help="cross-resolution | samples | ab
             out / f"samples_{method}_{env}.png", dpi=110)
         console.print(f"wrote {out / f'samples_{method}_{env}.png'}")
     if what in ("ablation", "all"):
-        from fsdbench.evaluation.tables import ABL_METHODS, METHOD_TITLES, select_queries, valid_rate_curve
+        from fsdbench.evaluation.tables import (
+            ABL_METHODS,
+            METHOD_TITLES,
+            ablation_rows,
+            select_queries,
+            valid_rate_curve,
+        )
 
-        rows = select_queries(_store_rows(store)[0], query_set, n_queries)
+        rows = ablation_rows(select_queries(_store_rows(store)[0], query_set, n_queries))
         if len(rows):
             curves = {METHOD_TITLES[m]: valid_rate_curve(rows, env, m) for m in ABL_METHODS}
             plots.valid_vs_N_figure(curves, f"{env}: valid rate vs N (prior only)").savefig(

@@ -472,6 +472,24 @@ def test_validation_stream_rows_are_their_own_and_never_taken_for_the_tables_que
         run(_spec(settings=["train"], Ns=[64], queries=1, stream="val"), other, progress=False)
 
 
+def test_table_two_builds_each_environment_on_the_queries_all_its_cells_share():
+    """A cell evaluated on more queries than its neighbours (here FSD-MP at N=64, 4 queries against
+    2) is cut to the shared ones, so Table II's change across N is not a change of queries; the
+    other environment keeps its own set."""
+    rows = pd.DataFrame(
+        [dict(env="dense2d", setting="train", method=m, N=N, query=q, valid=1.0 if q < 2 else 0.0, success=1.0,
+              samples=10, plan_seconds=0.1)
+         for m in ("fsdmp", "fsdmp-fno") for N in (32, 64) for q in range(4 if (m, N) == ("fsdmp", 64) else 2)]
+        + [dict(env="warehouse", setting="train", method="fsdmp", N=32, query=q, valid=0.5, success=1.0,
+                samples=10, plan_seconds=0.1) for q in range(3)])
+    md = render(rows, "ablation", "md", vs_paper=False)
+    fsd = next(line for line in md.splitlines() if line.startswith("| FSD-MP |")).split(" | ")
+    assert [c.split(" [")[0] for c in fsd[1:3]] == ["100.0", "100.0"]  # not 50.0 on all four at N=64
+    assert "| Dense2D | FSD-MP | 2 × 10 |" in md and "| Warehouse | FSD-MP | 3 × 10 |" in md
+    csv = pd.read_csv(io.StringIO(render(rows, "ablation", "csv")))
+    assert set(csv[csv.env == "dense2d"].queries) == {2}
+
+
 def test_paired_difference_uses_the_shared_queries_only():
     from fsdbench.evaluation.tables import paired_difference
 

@@ -272,6 +272,18 @@ def first_queries(rows: pd.DataFrame, queries: int | None) -> pd.DataFrame:
     return rows if queries is None or not len(rows) else rows[rows["query"] < queries]
 
 
+def ablation_rows(rows: pd.DataFrame) -> pd.DataFrame:
+    """Table II's rows, in each environment only the queries that every one of its (method, N)
+    cells has: a row's change across N and the gap between two rows are then measured on the same
+    queries, however many each cell was evaluated on."""
+    part = rows[rows.env.isin(ABL_ENVS) & rows.method.isin(ABL_METHODS) & (rows.setting == "train")]
+    keep = []
+    for _, g in part.groupby("env"):
+        shared = set.intersection(*(set(c["query"]) for _, c in g.groupby(["method", "N"])))
+        keep.append(g[g["query"].isin(shared)])
+    return pd.concat(keep) if keep else part
+
+
 QUERY_SET_NOTES = {
     "reference": "Queries: the reference set, those of the fixed stream whose start and goal lie 0.05 beyond "
                  "the collision radius in the cell's setting (the reference's inference cutoff).",
@@ -300,11 +312,12 @@ def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bo
            queries: int | None = None, note: str = "", include_probes: bool = False) -> str:
     """The tables as text, from the first `queries` queries of every cell (see `first_queries`);
     `note` is a line under the Markdown titles (e.g. which query set)."""
-    agg = aggregate(first_queries(rows, queries))
+    rows = first_queries(rows, queries)
     if which == "compare":
-        return to_markdown(compare_table(agg))
+        return to_markdown(compare_table(aggregate(rows)))
     parts = []
     for w in (["benchmark", "ablation"] if which == "all" else [which]):
+        agg = aggregate(rows if w == "benchmark" else ablation_rows(rows))
         if fmt == "csv":
             parts.append(long_csv(agg, w, include_probes).to_csv(index=False))
             continue
@@ -317,7 +330,10 @@ def render(rows: pd.DataFrame, which: str = "all", fmt: str = "md", vs_paper: bo
                       for b, df in blocks.items()]
             continue
         cells = "ours [95 % interval] (paper, difference)" if vs_paper else "ours [95 % interval]"
-        header = f"Cells: {cells}; '--': not applicable; 'n/r': not run yet." + (f"\n\n{note}" if note else "")
+        shared = (" An environment's cells are all built on the queries every one of them has."
+                  if w == "ablation" else "")
+        header = (f"Cells: {cells}; '--': not applicable; 'n/r': not run yet.{shared}"
+                  + (f"\n\n{note}" if note else ""))
         body = [to_markdown(df) if w == "ablation" else f"#### {BLOCK_TITLES[b].capitalize()}\n\n" + to_markdown(df)
                 for b, df in blocks.items()]
         parts.append(f"### {title}\n\n{header}\n\n" + "\n".join(body) + models_note(agg, w, include_probes))
