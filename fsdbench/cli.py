@@ -731,6 +731,9 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
         store = wd() / "store-val"
     st = _store(store)
     out = run(spec, st, console=console, executor=_executor(executor, ray_address))
+    if not out["written"] and not out["skipped"] and out["notes"]:  # e.g. the one named planner has no model
+        more = f" (and {len(out['notes']) - 1} more cells)" if len(out["notes"]) > 1 else ""
+        raise UserError(f"nothing to evaluate: {out['notes'][0]}{more}")
     if stream == "eval":  # `table` reads eval-stream stores; a val store is compared with `paired --store`
         record_last_store(st.root)
     for note in out["notes"]:

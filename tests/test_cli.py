@@ -92,6 +92,8 @@ COMMANDS: dict[str, tuple[list[str], bool]] = {
     "eval-bad-executor": (["eval", "--env", "simple2d", "--methods", "linear", "--executor", "dask"], False),
     "reproduce-paper-on-cpu": (["reproduce", "--profile", "paper", "--env", "simple2d", "--methods", "fsdmp"], False),
     "plan-fsdmp-no-model": (["plan", "--method", "fsdmp", "--env", "simple2d", "--query", "0"], False),
+    "eval-fsdmp-no-model": (["eval", "--env", "simple2d", "--methods", "fsdmp", "--N", "64", "--setting", "train",
+                             "--queries", "1", "--samples", "1", "--store", "{data}/store-none"], False),
     "unknown-option": (["envs", "--bogus"], False),
     "plugin-envs": (["envs"], True),
     "plugin-show": (["show", "--env", "toyenv", "--setting", "train", "--out", "{data}/toy.png"], True),
@@ -421,6 +423,13 @@ def test_device_cuda_without_cuda_is_one_line(cli):
 @uses("plan-fsdmp-no-model")
 def test_plan_learned_without_model_names_train_command(cli):
     assert "fsdbench train fsdmp --env simple2d" in user_error(cli("plan-fsdmp-no-model"))
+
+
+@uses("eval-fsdmp-no-model")
+def test_eval_that_can_run_nothing_is_an_error_naming_the_train_command(cli):
+    """An eval whose every cell lacks its model writes nothing: exit 2, not a quiet "0 rows written"."""
+    msg = user_error(cli("eval-fsdmp-no-model"))
+    assert msg.startswith("nothing to evaluate: simple2d fsdmp train N=64") and "fsdbench train fsdmp" in msg
 
 
 @uses("unknown-option")
