@@ -429,7 +429,7 @@ def test_plan_learned_without_model_names_train_command(cli):
 def test_eval_that_can_run_nothing_is_an_error_naming_the_train_command(cli):
     """An eval whose every cell lacks its model writes nothing: exit 2, not a quiet "0 rows written"."""
     msg = user_error(cli("eval-fsdmp-no-model"))
-    assert msg.startswith("nothing to evaluate: simple2d fsdmp train N=64") and "fsdbench train fsdmp" in msg
+    assert "nothing to evaluate: simple2d fsdmp train N=64" in msg and "fsdbench train fsdmp --env simple2d" in msg
 
 
 @uses("unknown-option")
