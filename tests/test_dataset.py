@@ -129,12 +129,6 @@ def test_simplified_paths_are_valid_no_longer_and_keep_the_contexts(smoke_simple
     assert _route_length(short.trajs).mean() <= _route_length(raw.trajs).mean()
 
 
-def _accel_energy(trajs: np.ndarray) -> np.ndarray:
-    n = trajs.shape[1]
-    acc = (trajs[:, 2:] - 2 * trajs[:, 1:-1] + trajs[:, :-2]) * (n - 1) ** 2
-    return (acc ** 2).sum(axis=(1, 2)) / (n - 1)
-
-
 def test_a_stronger_gp_prior_gives_smoother_paths_on_the_same_contexts(smoke_simple2d, workdir):
     """--gpmp-sigma-gp: a smaller GP prior sigma (the reference's point mass: 0.01) gives paths of
     less acceleration energy for the same start-goal pairs and RRTConnect initialisations, all valid."""
@@ -144,11 +138,11 @@ def test_a_stronger_gp_prior_gives_smoother_paths_on_the_same_contexts(smoke_sim
     assert len({ds.config_key(cfg), ds.config_key(replace(cfg, gpmp_sigma_gp=None)),
                 ds.config_key(replace(cfg, gpmp_relative_tol=None))}) == 3
     smooth = _check_dataset("simple2d", ds.build("simple2d", cfg, progress=False))
-    before = raw.trajs[raw.context < 2].astype(np.float64)
     for c in range(2):
         np.testing.assert_array_equal(smooth.start[smooth.context == c][0], raw.start[raw.context == c][0])
-    # measured: 0.79 of the default's median energy
-    assert np.median(_accel_energy(smooth.trajs.astype(np.float64))) < 0.9 * np.median(_accel_energy(before))
+    # the median of ∫‖q̈‖² over paths; measured: 0.79 of the default's
+    energy = smooth.shape_stats()["accel_energy"]
+    assert energy < 0.9 * raw.first_contexts(2).shape_stats()["accel_energy"]
 
 
 @pytest.mark.parametrize("flag, value", [("gpmp_max_iters", 0), ("gpmp_sigma_gp", -0.1), ("gpmp_relative_tol", 1.5)])
