@@ -236,7 +236,7 @@ def long_csv(agg: pd.DataFrame, which: str, include_probes: bool = False) -> pd.
         return agg
     blocks = agg.method.map(method_block)
     if which == "ablation":
-        keep = agg.env.isin(ABL_ENVS) & agg.method.isin(ABL_METHODS) & (agg.setting == "train")
+        keep = in_table_two(agg)
     else:
         keep = blocks.isin(["paper", "extension", "reference", "classical", *(["probe"] if include_probes else [])])
     paper = paper_tables()[0 if which == "benchmark" else 1]
@@ -272,11 +272,16 @@ def first_queries(rows: pd.DataFrame, queries: int | None) -> pd.DataFrame:
     return rows if queries is None or not len(rows) else rows[rows["query"] < queries]
 
 
+def in_table_two(df: pd.DataFrame) -> pd.Series:
+    """Which rows (or cells) belong to Table II: its environments and variants, training setting."""
+    return df.env.isin(ABL_ENVS) & df.method.isin(ABL_METHODS) & (df.setting == "train")
+
+
 def ablation_rows(rows: pd.DataFrame) -> pd.DataFrame:
     """Table II's rows, in each environment only the queries that every one of its (method, N)
     cells has: a row's change across N and the gap between two rows are then measured on the same
     queries, however many each cell was evaluated on."""
-    part = rows[rows.env.isin(ABL_ENVS) & rows.method.isin(ABL_METHODS) & (rows.setting == "train")]
+    part = rows[in_table_two(rows)]
     keep = []
     for _, g in part.groupby("env"):
         shared = set.intersection(*(set(c["query"]) for _, c in g.groupby(["method", "N"])))
