@@ -490,6 +490,19 @@ def test_table_two_builds_each_environment_on_the_queries_all_its_cells_share():
     assert set(csv[csv.env == "dense2d"].queries) == {2}
 
 
+def test_table_one_holds_only_its_own_columns_not_table_two_resolutions():
+    """FSD-MP evaluated at N=32 for Table II (by another model) is no cell of Table I: its CSV has
+    only the N=64 / 1024 cells and its model note names only the model behind them."""
+    rows = pd.DataFrame([dict(env="dense2d", setting="train", method="fsdmp", N=N, query=q, valid=1.0,
+                              success=1.0, samples=10, plan_seconds=0.1, checkpoint_id=ck, checkpoint_step=10)
+                         for N, ck in ((32, "table-two-model"), (64, "table-one-model")) for q in range(2)])
+    csv = pd.read_csv(io.StringIO(render(rows, "benchmark", "csv")))
+    assert set(csv.N) == {64}
+    md = render(rows, "benchmark", "md", vs_paper=False)
+    assert "table-one-model" in md and "table-two-model" not in md
+    assert "table-two-model" in render(rows, "ablation", "md", vs_paper=False)
+
+
 def test_paired_difference_uses_the_shared_queries_only():
     from fsdbench.evaluation.tables import paired_difference
 

@@ -238,7 +238,8 @@ def long_csv(agg: pd.DataFrame, which: str, include_probes: bool = False) -> pd.
     if which == "ablation":
         keep = in_table_two(agg)
     else:
-        keep = blocks.isin(["paper", "extension", "reference", "classical", *(["probe"] if include_probes else [])])
+        keep = in_table_one(agg) & blocks.isin(["paper", "extension", "reference", "classical",
+                                                *(["probe"] if include_probes else [])])
     paper = paper_tables()[0 if which == "benchmark" else 1]
     out = agg[keep].assign(block=blocks[keep])
     for field in ("success", "valid"):
@@ -270,6 +271,12 @@ def first_queries(rows: pd.DataFrame, queries: int | None) -> pd.DataFrame:
     """Only the first `queries` queries of every cell (None: all), so that cells evaluated on
     different numbers of queries are compared on the same ones."""
     return rows if queries is None or not len(rows) else rows[rows["query"] < queries]
+
+
+def in_table_one(df: pd.DataFrame) -> pd.Series:
+    """Which rows (or cells) lie in one of Table I's (setting, N) columns; Table II's other
+    resolutions of the same planners do not."""
+    return pd.Series([(s, n) in BENCH_COLS for s, n in zip(df.setting, df.N, strict=True)], index=df.index, dtype=bool)
 
 
 def in_table_two(df: pd.DataFrame) -> pd.Series:
