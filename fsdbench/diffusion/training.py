@@ -132,6 +132,12 @@ def steps_for_budget(budget_tflop: float, flops_per_step: int) -> int:
     return max(1, math.ceil(budget_tflop * 1e12 / flops_per_step))
 
 
+def length_label(cfg: TrainConfig) -> str:
+    """How long a run trains, as its first line says it: a budget's steps are known only once one
+    step's FLOPs are counted (`train` prints them)."""
+    return f"a {cfg.budget_tflop:g} TFLOP budget" if cfg.budget_tflop is not None else f"{cfg.steps} steps"
+
+
 def lr_at(cfg: TrainConfig, step: int) -> float:
     if step < cfg.warmup:
         return cfg.lr * (step + 1) / cfg.warmup

@@ -148,7 +148,7 @@ class FSDMPPlanner(LearnedPlanner):
 
         from fsdbench import spectral
         from fsdbench.diffusion.function_space import FunctionSpaceDiffusion
-        from fsdbench.diffusion.training import TrainConfig, train
+        from fsdbench.diffusion.training import TrainConfig, length_label, train
         from fsdbench.registry import get_env
         from fsdbench.runtime import torch_setup
 
@@ -198,7 +198,7 @@ class FSDMPPlanner(LearnedPlanner):
         if console:
             console.print(f"{cls.name} on {env_name}: {len(train_data['b0'])} train / {len(val_data['b0'])} val "
                           f"trajectories from {data.id}; {sum(p.numel() for p in model.parameters()):,} "
-                          f"parameters; {tcfg.steps} steps -> {out_dir}")
+                          f"parameters; {length_label(tcfg)} -> {out_dir}")
         return train(model, train_data, val_data, tcfg, out_dir, meta, console=console, progress=progress,
                      eval_hook=hook, stop_at_step=stop_at_step, time_budget=time_budget,
                      collision_cost=collision_cost(env, tcfg))

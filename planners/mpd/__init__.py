@@ -361,7 +361,7 @@ class MPDPlanner(LearnedPlanner):
               contexts: int | None = None, train_overrides: dict | None = None, tag: str = "",
               **model_overrides):
         from fsdbench.data.resample import resample
-        from fsdbench.diffusion.training import train
+        from fsdbench.diffusion.training import length_label, train
         from fsdbench.registry import get_env
         from fsdbench.runtime import torch_setup
 
@@ -395,7 +395,7 @@ class MPDPlanner(LearnedPlanner):
         if console:
             console.print(f"{cls.name} on {env_name} at N={N}: {len(train_data['x0'])} train / "
                           f"{len(val_data['x0'])} val trajectories from {data.id}; U-Net mults {mults}, "
-                          f"{sum(p.numel() for p in model.parameters()):,} parameters; {tcfg.steps} steps, "
+                          f"{sum(p.numel() for p in model.parameters()):,} parameters; {length_label(tcfg)}, "
                           f"batch {tcfg.batch_size} -> {out_dir}")
         return train(model, train_data, val_data, tcfg, out_dir, meta, console=console, progress=progress,
                      eval_hook=hook, collision_cost=collision_cost(env, tcfg))

@@ -330,7 +330,7 @@ class MPDSplinePlanner(LearnedPlanner):
               dataset_profile: str | None = None, seed: int | None = None,
               contexts: int | None = None, train_overrides: dict | None = None, tag: str = "",
               **model_overrides):
-        from fsdbench.diffusion.training import TrainConfig, train
+        from fsdbench.diffusion.training import TrainConfig, length_label, train
         from fsdbench.registry import get_env
         from fsdbench.runtime import torch_setup
 
@@ -366,7 +366,7 @@ class MPDSplinePlanner(LearnedPlanner):
             console.print(f"{cls.name} on {env_name}: {n_learn + 6} control points ({n_learn} learnable, degree "
                           f"{DEGREE}); least-squares fit RMS {fit_rms:.2e} (max {fit_max:.2e}) on {len(trajs)} "
                           f"trajectories; {len(train_data['cp0'])} train / {len(val_data['cp0'])} val; "
-                          f"{sum(p.numel() for p in model.parameters()):,} parameters; {tcfg.steps} steps -> {out_dir}")
+                          f"{sum(p.numel() for p in model.parameters()):,} parameters; {length_label(tcfg)} -> {out_dir}")
         return train(model, train_data, val_data, tcfg, out_dir, meta, console=console, progress=progress,
                      eval_hook=hook, collision_cost=collision_cost(env, tcfg))
 
