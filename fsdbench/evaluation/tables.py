@@ -276,7 +276,7 @@ def first_queries(rows: pd.DataFrame, queries: int | None) -> pd.DataFrame:
 def in_table_one(df: pd.DataFrame) -> pd.Series:
     """Which rows (or cells) lie in one of Table I's (setting, N) columns; Table II's other
     resolutions of the same planners do not."""
-    return pd.Series([(s, n) in BENCH_COLS for s, n in zip(df.setting, df.N, strict=True)], index=df.index, dtype=bool)
+    return pd.Series(pd.MultiIndex.from_arrays([df.setting, df.N]).isin(BENCH_COLS), index=df.index)
 
 
 def in_table_two(df: pd.DataFrame) -> pd.Series:
