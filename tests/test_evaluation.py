@@ -180,6 +180,14 @@ def test_models_note_marks_cells_whose_model_is_not_shipped():
     note = {line.split(" | ")[1]: line.split(" | ")[-1].rstrip(" |") for line in md.splitlines()
             if line.startswith("| Simple2D | ") and " × " in line}
     assert note == {"FSD-MP": shipped, "MPD": "0123456789abcdef (not shipped)"}
+    # a row whose cells come from two models gives each model's steps in the order of the ids
+    mixed = rows.copy()
+    retrained = (mixed.method == "fsdmp") & (mixed.N == 1024)
+    mixed.loc[retrained, ["checkpoint_id", "checkpoint_step"]] = ["ffffffffffffffff", 30000]
+    line = next(x for x in render(mixed, "benchmark", "md").splitlines()
+                if x.startswith("| Simple2D | FSD-MP | ") and " × " in x)
+    ids, steps = line.split(" | ")[-1], line.split(" | ")[3]
+    assert ids.index(shipped) < ids.index("ffffffffffffffff") and steps == "100, 30,000"
 
 
 def test_compare_table_puts_each_cell_next_to_the_paper():

@@ -369,8 +369,12 @@ def models_note(agg: pd.DataFrame, which: str, include_probes: bool = False) -> 
     order = {e: i for i, e in enumerate(ENVS)}
     for (_, env, method), g in cells.assign(_e=cells.env.map(order)).groupby(["_e", "env", "method"]):
         per = sorted({f"{int(r.queries)} × {round(r.samples / r.queries)}" for r in g.itertuples()})
-        steps = "--" if g.train_steps.isna().all() else f"{int(g.train_steps.max()):,}"
         ids = sorted({m for ms in g.model if ms for m in ms.split("+")})
+        steps_of = {}  # each model's training steps, listed in the order of its id
+        for ms, n in zip(g.model, g.train_steps, strict=True):
+            for m in (ms.split("+") if ms and not math.isnan(n) else []):
+                steps_of[m] = max(steps_of.get(m, 0), int(n))
+        steps = ", ".join(f"{steps_of[m]:,}" if m in steps_of else "--" for m in ids) or "--"
         tflop = ", ".join(f"{flops[m] / 1e12:.2f}" if m in flops else "--" for m in ids) or "--"
         lines.append(f"| {ENV_TITLES.get(env, env)} | {method_title(method)} | {', '.join(per)} | {steps} | "
                      f"{tflop} | {', '.join([m if m in shipped else f'{m} (not shipped)' for m in ids] or ['none (no training)'])} |")
