@@ -73,7 +73,8 @@ class LearnedPlanner(Planner):
     GUIDANCE_FACTORS = ((1 / 3, 1.0, 3.0), (1, 2))
 
     #: environment -> the guidance values `fsdbench tune --guidance` chose for this planner's cpu
-    #: models, over its defaults (docs/decisions.md: tuning-protocol); each variant has its own
+    #: models, over its defaults (docs/decisions.md: tuning-protocol; {}: its defaults won); each
+    #: variant has its own
     tuned_guidance: dict[str, dict] = {}
 
     def tuned_guidance_values(self) -> dict:

@@ -98,8 +98,6 @@ class FSDMPPlanner(LearnedPlanner):
                 "collision_tmax": cfg.collision_loss_tmax}
 
     guidance_keys = ("weight", "extra_steps")
-    #: `fsdbench tune --guidance` on each environment's matched-compute model (docs/decisions.md:
-    #: tuning-protocol); {}: the current setting won
     tuned_guidance = {"dense2d": {"extra_steps": 320}, "simple2d": {}}
 
     def guide_values(self) -> dict:
@@ -215,8 +213,6 @@ class FSDMPCLPlanner(FSDMPPlanner):
     name = "fsdmp-cl"
     description = "Extension: FSD-MP trained with a collision hinge on x̂₀ added to the paper's loss"
     model_overrides = {"collision_loss": 10.0}
-    #: `fsdbench tune --guidance` on each environment's matched-compute model (docs/decisions.md:
-    #: tuning-protocol); {}: the current setting won
     tuned_guidance = {"dense2d": {"extra_steps": 320}, "simple2d": {"weight": 10 / 3}}
 
 

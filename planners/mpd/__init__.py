@@ -309,8 +309,6 @@ class MPDPlanner(LearnedPlanner):
         return self.load(N)
 
     guidance_keys = ("w_collision", "n_guide_steps")
-    #: `fsdbench tune --guidance` on each environment's matched-compute model (docs/decisions.md:
-    #: tuning-protocol); {}: the current setting won
     tuned_guidance = {"dense2d": {}, "simple2d": {"w_collision": 0.03}}
 
     def guide_values(self) -> dict:
@@ -409,8 +407,6 @@ class MPDCLPlanner(MPDPlanner):
     description = "Extension: MPD trained with the collision hinge on x̂₀ added to its loss (as fsdmp-cl)"
     table_block = "extension"
     train_defaults = {"collision_weight": 10.0}
-    #: `fsdbench tune --guidance` on each environment's matched-compute model (docs/decisions.md:
-    #: tuning-protocol); {}: the current setting won
     tuned_guidance = {"dense2d": {"n_guide_steps": 10}, "simple2d": {"n_guide_steps": 10}}
 
 

@@ -280,8 +280,6 @@ class MPDSplinePlanner(LearnedPlanner):
                     clip_value=1.0, n_guide_steps=4, start_fraction=0.2 if self.env.name == "warehouse" else 0.3)
 
     guidance_keys = ("w_collision", "n_guide_steps")
-    #: `fsdbench tune --guidance` on each environment's matched-compute model (docs/decisions.md:
-    #: tuning-protocol); {}: the current setting won
     tuned_guidance = {"dense2d": {"w_collision": 10 / 3, "n_guide_steps": 8}, "simple2d": {"n_guide_steps": 8}}
 
     def guide_values(self) -> dict:
@@ -376,6 +374,4 @@ class MPDSplineCLPlanner(MPDSplinePlanner):
     name = "mpd-spline-cl"
     description = "Extension: MPD-Spline trained with the collision hinge on x̂₀ added to its loss (as fsdmp-cl)"
     train_defaults = {"collision_weight": 10.0}
-    #: `fsdbench tune --guidance` on each environment's matched-compute model (docs/decisions.md:
-    #: tuning-protocol); {}: the current setting won
     tuned_guidance = {"dense2d": {"w_collision": 10 / 3, "n_guide_steps": 8}, "simple2d": {}}
