@@ -147,6 +147,44 @@ def test_merge_into_replaces_whole_cells_and_keeps_the_others(tmp_path):
         ResultStore(tmp_path / "empty").merge_into(csv)
 
 
+def test_merge_refuses_a_cell_an_evaluation_has_not_finished(workdir, tmp_path):
+    """A stopped (or still running) eval leaves its cell marked; merging it would replace the CSV's
+    whole cell with part of one, so merge refuses until the same eval has finished it."""
+    csv = tmp_path / "per_query.csv"
+    store = ResultStore(tmp_path / "s")
+    marker = store.begin_cell("simple2d", "train", "a", 64, [0, 1, 2])
+    store.write(_row("a", 64, 0, 0.9))
+    assert store.incomplete_cells() == {"simple2d/train/a/N64": 2}
+    with pytest.raises(UserError, match="simple2d/train/a/N64 .* incomplete: 2 queries"):
+        store.merge_into(csv)
+    assert not csv.exists()
+    for q in (1, 2):
+        store.write(_row("a", 64, q, 0.9))
+    assert store.incomplete_cells() == {}
+    assert store.merge_into(csv) == (0, 3)
+    store.end_cell(marker)
+
+    stopped = ResultStore(tmp_path / "stopped")
+    write, calls = stopped.write, []
+
+    def write_then_stop(row):
+        calls.append(row)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        write(row)
+
+    stopped.write = write_then_stop
+    spec = _spec(settings=["train"], Ns=[64])
+    with pytest.raises(KeyboardInterrupt):
+        run(spec, stopped, progress=False)
+    with pytest.raises(UserError, match="linear/N64 .* incomplete: 3 queries"):
+        stopped.merge_into(csv)
+    stopped.write = write
+    run(spec, stopped, progress=False)  # the same eval finishes the cell and leaves no marker behind
+    assert not list(stopped.root.rglob("pending-*.json"))
+    assert stopped.merge_into(csv) == (0, 7)
+
+
 def test_eval_uses_the_one_checker(workdir, tmp_path):
     """A query whose straight line `fsdbench check` calls invalid is counted invalid by eval."""
     env = get_env("simple2d")

@@ -8,11 +8,17 @@ file, and a row written twice has the same content. Shards of one evaluation wri
 so copying their stores together gives the store of one unsharded run. `rows()` reads everything
 into a pandas DataFrame; `consolidate()` writes it as one CSV (atomically), and `merge_into()`
 puts its cells into an existing one such as results/per_query.csv.
+
+An evaluation marks each cell it starts with a `pending-<id>.json` file listing the queries it will
+write, and removes it once they are all written; a cell whose marker lists a missing row is
+incomplete (an evaluation still running, or stopped), and `merge_into()` refuses it, since merging
+it would replace a whole cell of the CSV with part of one.
 """
 
 from __future__ import annotations
 
 import json
+import uuid
 from pathlib import Path
 
 from fsdbench.data.storage import atomic_write_bytes
@@ -61,6 +67,41 @@ class ResultStore:
             return True
         return row["settings_id"] == settings
 
+    def begin_cell(self, env: str, setting: str, method: str, N: int, queries: list[int]) -> Path:
+        """Mark the cell as being evaluated for `queries`; returns the marker for `end_cell`."""
+        marker = self.row_path(env, setting, method, N, 0).parent / f"pending-{uuid.uuid4().hex[:12]}.json"
+        atomic_write_bytes(marker, (json.dumps({"queries": [int(q) for q in queries]}) + "\n").encode())
+        return marker
+
+    @staticmethod
+    def end_cell(marker: Path) -> None:
+        """The cell's queries are written: remove its marker and any marker an earlier, stopped
+        evaluation left whose queries are all written now."""
+        marker.unlink(missing_ok=True)
+        for old in marker.parent.glob("pending-*.json"):
+            try:
+                queries = json.loads(old.read_text())["queries"]
+            except (json.JSONDecodeError, OSError, KeyError):
+                continue
+            if all((old.parent / f"q{q:04d}.json").exists() for q in queries):
+                old.unlink(missing_ok=True)
+
+    def incomplete_cells(self) -> dict[str, int]:
+        """Cells (folders relative to the store) with queries an evaluation marked and did not write,
+        and how many such queries each lacks."""
+        out: dict[str, int] = {}
+        for marker in sorted(self.root.glob("*/*/*/N*/pending-*.json")):
+            try:
+                queries = json.loads(marker.read_text())["queries"]
+            except (json.JSONDecodeError, OSError, KeyError):
+                queries = []  # an unreadable marker: the cell cannot be shown complete
+                out.setdefault(str(marker.parent.relative_to(self.root)), 0)
+            missing = sum(not (marker.parent / f"q{q:04d}.json").exists() for q in queries)
+            if missing:
+                cell = str(marker.parent.relative_to(self.root))
+                out[cell] = out.get(cell, 0) + missing
+        return out
+
     def write(self, row: dict) -> None:
         p = self.row_path(row["env"], row["setting"], row["method"], row["N"], row["query"])
         atomic_write_bytes(p, (json.dumps(row, default=float) + "\n").encode())
@@ -90,6 +131,13 @@ class ResultStore:
         replaced, rows now in the CSV)."""
         import pandas as pd
 
+        incomplete = self.incomplete_cells()
+        if incomplete:
+            cell, missing = next(iter(incomplete.items()))
+            more = f" (and {len(incomplete) - 1} more cells)" if len(incomplete) > 1 else ""
+            raise UserError(f"cell {cell} of {self.root} is incomplete: {missing} queries an evaluation started are "
+                            f"missing{more}; let it finish or rerun the same `fsdbench eval` (or delete its pending-*.json "
+                            f"to merge it as it is)")
         new = self.rows()
         if not len(new):
             raise UserError(f"the results store {self.root} is empty; run `fsdbench eval` first")
