@@ -24,6 +24,8 @@ from pathlib import Path
 from fsdbench.data.storage import atomic_write_bytes
 from fsdbench.errors import UserError
 
+ROW_NAME = "q{:04d}.json"  # a row's file in its cell's folder
+
 
 class ResultStore:
     CELL = ("env", "setting", "method", "N")  # one (planner, resolution) entry of a table
@@ -45,7 +47,7 @@ class ResultStore:
             atomic_write_bytes(mark, (stream + "\n").encode())
 
     def row_path(self, env: str, setting: str, method: str, N: int, query: int) -> Path:
-        return self.root / env / setting / method / f"N{N}" / f"q{query:04d}.json"
+        return self.root / env / setting / method / f"N{N}" / ROW_NAME.format(query)
 
     def has(self, env: str, setting: str, method: str, N: int, query: int, checkpoint: str | None = None,
             settings: str | None = None, stream: str = "eval") -> bool:
@@ -74,32 +76,33 @@ class ResultStore:
         return marker
 
     @staticmethod
-    def end_cell(marker: Path) -> None:
+    def _missing_rows(marker: Path) -> int | None:
+        """How many of the queries a cell's marker lists have no row yet; None: an unreadable marker."""
+        try:
+            queries = json.loads(marker.read_text())["queries"]
+        except (json.JSONDecodeError, OSError, KeyError):
+            return None
+        return sum(not (marker.parent / ROW_NAME.format(q)).exists() for q in queries)
+
+    @classmethod
+    def end_cell(cls, marker: Path) -> None:
         """The cell's queries are written: remove its marker and any marker an earlier, stopped
         evaluation left whose queries are all written now."""
         marker.unlink(missing_ok=True)
         for old in marker.parent.glob("pending-*.json"):
-            try:
-                queries = json.loads(old.read_text())["queries"]
-            except (json.JSONDecodeError, OSError, KeyError):
-                continue
-            if all((old.parent / f"q{q:04d}.json").exists() for q in queries):
+            if cls._missing_rows(old) == 0:
                 old.unlink(missing_ok=True)
 
     def incomplete_cells(self) -> dict[str, int]:
         """Cells (folders relative to the store) with queries an evaluation marked and did not write,
-        and how many such queries each lacks."""
+        and how many such queries each lacks (0: an unreadable marker, so the cell cannot be shown
+        complete)."""
         out: dict[str, int] = {}
         for marker in sorted(self.root.glob("*/*/*/N*/pending-*.json")):
-            try:
-                queries = json.loads(marker.read_text())["queries"]
-            except (json.JSONDecodeError, OSError, KeyError):
-                queries = []  # an unreadable marker: the cell cannot be shown complete
-                out.setdefault(str(marker.parent.relative_to(self.root)), 0)
-            missing = sum(not (marker.parent / f"q{q:04d}.json").exists() for q in queries)
-            if missing:
+            missing = self._missing_rows(marker)
+            if missing != 0:
                 cell = str(marker.parent.relative_to(self.root))
-                out[cell] = out.get(cell, 0) + missing
+                out[cell] = out.get(cell, 0) + (missing or 0)
         return out
 
     def write(self, row: dict) -> None:
