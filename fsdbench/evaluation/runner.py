@@ -87,22 +87,18 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True, executor=Non
     units = []
     i_shard, n_shard = spec.shard
     with progress_bar(console, progress, "valid {task.fields[valid]}", every_unit=True) as bar:
-        tasks = {}
-
-        pending = {}  # cell -> [its marker, rows still to write]
+        tasks = {}  # cell -> (its progress task, the valid rates written, its pending marker, queries to write)
 
         def record(unit: EvalUnit, rows: list[dict]) -> None:
             nonlocal written
-            cell = unit.env, unit.method, unit.setting, unit.N
+            task, vals, marker, total = tasks[unit.env, unit.method, unit.setting, unit.N]
             for row in rows:
                 store.write(row)
                 written += 1
-                task, vals = tasks[cell]
                 vals.append(row["valid"])
                 bar.update(task, advance=1, valid=f"{np.mean(vals):.1%}")
-            pending[cell][1] -= len(rows)
-            if pending[cell][1] == 0:
-                store.end_cell(pending.pop(cell)[0])
+            if len(vals) == total:
+                store.end_cell(marker)
 
         for env_name in spec.envs:
             get_env(env_name)
@@ -136,9 +132,9 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True, executor=Non
                         skipped += len(mine) - len(todo)
                         if not todo:
                             continue
-                        tasks[env_name, method, setting, N] = (bar.add_task(label, total=len(todo), valid="-"), [])
-                        pending[env_name, method, setting, N] = [
-                            store.begin_cell(env_name, setting, method, N, todo), len(todo)]
+                        tasks[env_name, method, setting, N] = (
+                            bar.add_task(label, total=len(todo), valid="-"), [],
+                            store.begin_cell(env_name, setting, method, N, todo), len(todo))
                         if remote:
                             units += [EvalUnit(env_name, method, setting, N, tuple(todo[i:i + QUERIES_PER_TASK]),
                                                ckpt, settings_id) for i in range(0, len(todo), QUERIES_PER_TASK)]
