@@ -163,6 +163,11 @@ def test_merge_refuses_a_cell_an_evaluation_has_not_finished(workdir, tmp_path):
     assert store.incomplete_cells() == {}
     assert store.merge_into(csv) == (0, 3)
     store.end_cell(marker)
+    marker.write_text("{")  # a marker cut short: the cell cannot be shown complete
+    assert store.incomplete_cells() == {"simple2d/train/a/N64": None}
+    with pytest.raises(UserError, match="N64 .* incomplete: an unreadable pending marker"):
+        store.merge_into(csv)
+    marker.unlink()
 
     stopped = ResultStore(tmp_path / "stopped")
     write, calls = stopped.write, []

@@ -93,16 +93,17 @@ class ResultStore:
             if cls._missing_rows(old) == 0:
                 old.unlink(missing_ok=True)
 
-    def incomplete_cells(self) -> dict[str, int]:
+    def incomplete_cells(self) -> dict[str, int | None]:
         """Cells (folders relative to the store) with queries an evaluation marked and did not write,
-        and how many such queries each lacks (0: an unreadable marker, so the cell cannot be shown
+        and how many such queries each lacks (None: an unreadable marker, so the cell cannot be shown
         complete)."""
-        out: dict[str, int] = {}
+        out: dict[str, int | None] = {}
         for marker in sorted(self.root.glob("*/*/*/N*/pending-*.json")):
             missing = self._missing_rows(marker)
             if missing != 0:
                 cell = str(marker.parent.relative_to(self.root))
-                out[cell] = out.get(cell, 0) + (missing or 0)
+                known = out.get(cell, 0)
+                out[cell] = None if missing is None or known is None else known + missing
         return out
 
     def write(self, row: dict) -> None:
@@ -138,8 +139,9 @@ class ResultStore:
         if incomplete:
             cell, missing = next(iter(incomplete.items()))
             more = f" (and {len(incomplete) - 1} more cells)" if len(incomplete) > 1 else ""
-            raise UserError(f"cell {cell} of {self.root} is incomplete: {missing} queries an evaluation started are "
-                            f"missing{more}; let it finish or rerun the same `fsdbench eval` (or delete its pending-*.json "
+            what = ("an unreadable pending marker" if missing is None
+                    else f"{missing} queries an evaluation started are missing")
+            raise UserError(f"cell {cell} of {self.root} is incomplete: {what}{more}; let it finish or rerun the same `fsdbench eval` (or delete its pending-*.json "
                             f"to merge it as it is)")
         new = self.rows()
         if not len(new):
