@@ -141,8 +141,8 @@ class ResultStore:
             more = f" (and {len(incomplete) - 1} more cells)" if len(incomplete) > 1 else ""
             what = ("an unreadable pending marker" if missing is None
                     else f"{missing} queries an evaluation started are missing")
-            raise UserError(f"cell {cell} of {self.root} is incomplete: {what}{more}; let it finish or rerun the same `fsdbench eval` (or delete its pending-*.json "
-                            f"to merge it as it is)")
+            raise UserError(f"cell {cell} of {self.root} is incomplete: {what}{more}; let it finish or rerun the "
+                            f"same `fsdbench eval` (or delete its pending-*.json to merge it as it is)")
         new = self.rows()
         if not len(new):
             raise UserError(f"the results store {self.root} is empty; run `fsdbench eval` first")
