@@ -18,8 +18,9 @@ setup: $(STAMP)
 demo: $(STAMP)
 	FSDBENCH_HOME=runs/demo $(BIN)/fsdbench demo
 
+# one xdist worker per core; a module that shares an expensive fixture stays on one worker (xdist_group)
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist loadgroup
 
 lint: $(STAMP)
 	$(BIN)/ruff check fsdbench envs planners tests

@@ -21,6 +21,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+# one xdist worker runs the module: its `cli` fixture starts the module's commands once
+pytestmark = pytest.mark.xdist_group("cli")
+
 ENV_NAMES = ("simple2d", "dense2d", "spheres3d", "warehouse")
 PANDA_Q = "0,-0.785,0,-2.356,0,1.571,0.785"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -12,6 +12,7 @@ from fsdbench.errors import UserError
 from fsdbench.executors import LocalExecutor, make_executor
 
 ray = pytest.importorskip("ray")
+pytestmark = pytest.mark.xdist_group("ray")  # one local Ray instance for the module
 
 # the columns that say when, where and how fast a row was made: every other column must match
 RUN_COLUMNS = ["plan_seconds", "check_seconds", "date", "host"]

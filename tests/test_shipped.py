@@ -13,6 +13,8 @@ from fsdbench import shipped
 from fsdbench.errors import CorruptArtifact
 from fsdbench.registry import get_env, get_planner_class
 
+pytestmark = pytest.mark.xdist_group("shipped")  # one worker trains the module's smoke model
+
 Q_S, Q_G = np.array([-0.8, -0.75]), np.array([0.8, 0.7])
 
 
