@@ -65,6 +65,23 @@ class LearnedPlanner(Planner):
     tuning_grid: dict[str, tuple] = {}
     #: a sampler variant names the planner whose models it samples (it trains none of its own)
     model_of: str | None = None
+
+    @classmethod
+    def default_model_config(cls, env_name: str, profile: str):
+        """The model config a plain `fsdbench train` builds in `env_name` at `profile` (the
+        settable config's defaults; a planner with per-environment recipes overrides this)."""
+        return cls.settable_config() if cls.settable_config else None
+
+    @classmethod
+    def current_setting(cls, env_name: str, profile: str) -> dict:
+        """The values of the tuning grid's keys that a plain `fsdbench train` uses: the row of its
+        grid that `fsdbench tune` marks current."""
+        from fsdbench.diffusion.training import TrainConfig
+
+        train = TrainConfig.for_profile(profile, **cls.train_settings(env_name, profile))
+        model = cls.default_model_config(env_name, profile)
+        return {k: getattr(model, k) if model is not None and hasattr(model, k) else getattr(train, k)
+                for k in cls.tuning_grid}
     #: the guidance options that `fsdbench tune --guidance` varies: (the cost weight, the number of
     #: guidance steps), keys of `guide_values`; None: no guidance grid
     guidance_keys: tuple[str, str] | None = None

@@ -88,9 +88,11 @@ def tune(method: str, env_name: str, profile: str = "cpu", steps: int | None = N
         raise UserError("--queries and --samples must be at least 1")
     store = ResultStore(workdir() / "store-val")
     index = set(qmod.select(env, "train", queries, kind="val")[0].tolist())
+    current = cls.current_setting(env_name, profile)
     cells = []
     for i, pairs in enumerate(settings, 1):
         model_over, train_over = parse_settings(pairs, cls.settable_config, TrainConfig)
+        is_current = {**model_over, **train_over} == current
         if budget_tflop is not None:
             train_over["budget_tflop"] = budget_tflop
         tag = probe_tag(pairs, budget)
@@ -101,19 +103,29 @@ def tune(method: str, env_name: str, profile: str = "cpu", steps: int | None = N
         spec = EvalSpec([env_name], [f"{method}@{tag}"], ["train"], [TUNE_N], queries, samples, profile=profile,
                         stream="val")
         run(spec, store, console=console, progress=progress)
-        cells.append((pairs, tag, make_planner(f"{method}@{tag}", env).checkpoint_info))
+        cells.append((pairs, tag, is_current, make_planner(f"{method}@{tag}", env).checkpoint_info))
     stored = store.rows()
     stored = stored[(stored.env == env_name) & (stored.setting == "train") & (stored.N == TUNE_N)
                     & stored["query"].isin(index)]
     rows = []
-    for pairs, tag, info in cells:
+    for pairs, tag, is_current, info in cells:
         got = stored[(stored.method == f"{method}@{tag}") & (stored.checkpoint_id == info["checkpoint_id"])]
         rows.append({"method": method, "env": env_name, "setting": " ".join(pairs), "tag": tag, "budget": budget,
+                     "current": is_current,
                      "steps": info["step"], "train_tflop": (info["train_flops"] or 0) / 1e12,
                      "train_minutes": (info["train_seconds"] or 0) / 60,
                      "valid": got["valid"].mean(), "success": got["success"].mean(),
                      "queries": len(got), "samples": samples, "checkpoint_id": info["checkpoint_id"]})
     return _write_scores(pd.DataFrame(rows), f"{method}-{env_name}-{budget}.csv", print_tuning, console)
+
+
+def best_setting(table) -> int:
+    """The index of the chosen row: the highest valid rate; a tie goes to the current setting when
+    it is among the tied (a grid that cannot tell its settings apart changes nothing), else to the
+    first tied row in the grid's order (docs/decisions.md: tuning-protocol)."""
+    top = table[table["valid"] == table["valid"].max()]
+    current = top[top["current"].astype(bool)]
+    return int((current if len(current) else top).index[0])
 
 
 def guidance_label(values: dict) -> str:
@@ -191,7 +203,7 @@ def print_guidance_tuning(table, console) -> None:
                     "guided, extra obstacles, validation queries)")
     for col in ("setting", "valid %", "success %", "queries × samples", ""):
         t.add_column(col)
-    best = table["valid"].idxmax()
+    best = best_setting(table)
     for i, r in table.sort_values("valid", ascending=False).iterrows():
         mark = ", ".join(m for m, on in (("best", i == best), ("current", bool(r.current))) if on)
         t.add_row(r.setting, f"{100 * r.valid:.1f}", f"{100 * r.success:.0f}", f"{r.queries} × {r.samples}", mark)
@@ -199,15 +211,16 @@ def print_guidance_tuning(table, console) -> None:
 
 
 def print_tuning(table, console) -> None:
-    """The grid's scores, best first, the best one marked."""
+    """The grid's scores, best first; the best and the current setting marked."""
     from rich.table import Table
 
     t = Table(title=f"tuning {table.method.iloc[0]} on {table.env.iloc[0]} ({table.budget.iloc[0]}; valid at "
                     f"N={TUNE_N}, prior only, validation queries)")
     for col in ("setting", "valid %", "success %", "queries × samples", "steps", "TFLOP", "minutes", ""):
         t.add_column(col)
-    best = table["valid"].idxmax()
+    best = best_setting(table)
     for i, r in table.sort_values("valid", ascending=False).iterrows():
+        mark = ", ".join(m for m, on in (("best", i == best), ("current", bool(r.current))) if on)
         t.add_row(r.setting, f"{100 * r.valid:.1f}", f"{100 * r.success:.0f}", f"{r.queries} × {r.samples}",
-                  f"{r.steps:,}", f"{r.train_tflop:.2f}", f"{r.train_minutes:.1f}", "best" if i == best else "")
+                  f"{r.steps:,}", f"{r.train_tflop:.2f}", f"{r.train_minutes:.1f}", mark)
     console.print(t)

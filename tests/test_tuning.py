@@ -6,7 +6,7 @@ import pytest
 from fsdbench.errors import UserError
 from fsdbench.evaluation.store import ResultStore
 from fsdbench.registry import get_planner_class, planner_names
-from fsdbench.tuning import MAX_SETTINGS, grid_settings, planner_grid, tune
+from fsdbench.tuning import MAX_SETTINGS, best_setting, grid_settings, planner_grid, tune
 
 
 def test_every_tunable_planner_has_a_small_grid_of_settable_keys():
@@ -35,10 +35,11 @@ def test_tune_trains_each_setting_at_one_budget_scores_it_on_validation_queries_
     (workdir / "datasets").mkdir(parents=True)
     (workdir / "datasets" / root.name).symlink_to(root)
     cls = get_planner_class("mpd-spline")
-    monkeypatch.setattr(cls, "tuning_grid", {"lr": (1e-3,), "base": (8, 16)})
+    monkeypatch.setattr(cls, "tuning_grid", {"lr": (1e-3,), "base": (8, 32)})
     out = tune("mpd-spline", "simple2d", "smoke", steps=5, queries=2, samples=4, progress=False)
     table = pd.read_csv(out)
-    assert list(table.setting) == ["base=8 lr=0.001", "base=16 lr=0.001"]
+    assert list(table.setting) == ["base=8 lr=0.001", "base=32 lr=0.001"]
+    assert list(table.current) == [False, True]  # base 32 and lr 1e-3: what a plain `train` uses
     assert (table.steps == 5).all() and (table.queries == 2).all() and (table.samples == 4).all()
     assert table.valid.between(0, 1).all() and table.checkpoint_id.nunique() == 2
     assert table.train_tflop[1] > table.train_tflop[0]  # the wider U-Net costs more per step
@@ -50,6 +51,16 @@ def test_tune_trains_each_setting_at_one_budget_scores_it_on_validation_queries_
     again = pd.read_csv(tune("mpd-spline", "simple2d", "smoke", steps=5, queries=2, samples=4, progress=False))
     assert list(again.checkpoint_id) == list(table.checkpoint_id)  # nothing retrained
     assert store.rows().date.tolist() == rows.date.tolist()  # nothing re-evaluated
+
+
+def test_best_setting_breaks_ties_towards_the_current_setting_then_the_grid_order():
+    """A grid that cannot tell its settings apart changes nothing; otherwise the argmax, first in order."""
+    def table(valid, current):
+        return pd.DataFrame({"valid": valid, "current": current})
+    assert best_setting(table([0.0, 0.0, 0.0], [False, False, True])) == 2
+    assert best_setting(table([0.2, 0.3, 0.3], [True, False, False])) == 1
+    assert best_setting(table([0.1, 0.3, 0.3], [False, False, True])) == 2
+    assert best_setting(table([0.4, 0.3, 0.3], [False, False, True])) == 0
 
 
 @pytest.mark.parametrize("kw, message", [({}, "--steps S or --budget-tflop B"),

@@ -69,6 +69,12 @@ class FSDMPPlanner(LearnedPlanner):
         return replace(FSDConfig(), **{**(robot.value if robot else {}), **cls.recipe(env_name, profile).model,
                                        **cls.model_overrides, **overrides})
 
+    @classmethod
+    def default_model_config(cls, env_name: str, profile: str) -> FSDConfig:
+        from fsdbench.registry import get_env
+
+        return cls.model_config(get_env(env_name).robot_name, env_name, profile)
+
     @staticmethod
     def new_model(env, cfg: FSDConfig, N: int, scale: list[float] | None = None,
                   data_range: list[list[float]] | None = None):
