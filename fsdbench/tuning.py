@@ -115,7 +115,8 @@ def tune(method: str, env_name: str, profile: str = "cpu", steps: int | None = N
                      "steps": info["step"], "train_tflop": (info["train_flops"] or 0) / 1e12,
                      "train_minutes": (info["train_seconds"] or 0) / 60,
                      "valid": got["valid"].mean(), "success": got["success"].mean(),
-                     "queries": len(got), "samples": samples, "checkpoint_id": info["checkpoint_id"]})
+                     "queries": len(got), "samples": samples, "val_loss": info["val_loss"],
+                     "checkpoint_id": info["checkpoint_id"]})
     return _write_scores(pd.DataFrame(rows), f"{method}-{env_name}-{budget}.csv", print_tuning, console)
 
 
@@ -212,15 +213,17 @@ def print_guidance_tuning(table, console) -> None:
 
 def print_tuning(table, console) -> None:
     """The grid's scores, best first; the best and the current setting marked."""
+    from pandas import isna
     from rich.table import Table
 
     t = Table(title=f"tuning {table.method.iloc[0]} on {table.env.iloc[0]} ({table.budget.iloc[0]}; valid at "
                     f"N={TUNE_N}, prior only, validation queries)")
-    for col in ("setting", "valid %", "success %", "queries × samples", "steps", "TFLOP", "minutes", ""):
+    for col in ("setting", "valid %", "success %", "queries × samples", "steps", "TFLOP", "minutes", "val loss", ""):
         t.add_column(col)
     best = best_setting(table)
     for i, r in table.sort_values("valid", ascending=False).iterrows():
         mark = ", ".join(m for m, on in (("best", i == best), ("current", bool(r.current))) if on)
+        loss = "-" if isna(r.val_loss) else f"{r.val_loss:.4f}"
         t.add_row(r.setting, f"{100 * r.valid:.1f}", f"{100 * r.success:.0f}", f"{r.queries} × {r.samples}",
-                  f"{r.steps:,}", f"{r.train_tflop:.2f}", f"{r.train_minutes:.1f}", mark)
+                  f"{r.steps:,}", f"{r.train_tflop:.2f}", f"{r.train_minutes:.1f}", loss, mark)
     console.print(t)

@@ -42,6 +42,7 @@ def test_tune_trains_each_setting_at_one_budget_scores_it_on_validation_queries_
     assert list(table.current) == [False, True]  # base 32 and lr 1e-3: what a plain `train` uses
     assert (table.steps == 5).all() and (table.queries == 2).all() and (table.samples == 4).all()
     assert table.valid.between(0, 1).all() and table.checkpoint_id.nunique() == 2
+    assert (table.val_loss > 0).all()  # the training run's own validation loss, beside the score
     assert table.train_tflop[1] > table.train_tflop[0]  # the wider U-Net costs more per step
     for tag in table.tag:
         assert (workdir / "models" / "mpd-spline" / f"simple2d-{tag}" / "last.pt").exists()
