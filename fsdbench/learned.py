@@ -65,6 +65,17 @@ class LearnedPlanner(Planner):
     tuning_grid: dict[str, tuple] = {}
     #: a sampler variant names the planner whose models it samples (it trains none of its own)
     model_of: str | None = None
+    #: the guidance options that `fsdbench tune --guidance` varies: (the cost weight, the number of
+    #: guidance steps), keys of `guide_values`; None: no guidance grid
+    guidance_keys: tuple[str, str] | None = None
+    #: the grid about the planner's own guidance: weight x (1/3, 1, 3), steps x (1, 2), the same
+    #: for every planner (docs/decisions.md: tuning-protocol)
+    GUIDANCE_FACTORS = ((1 / 3, 1.0, 3.0), (1, 2))
+
+    #: environment -> the guidance values `fsdbench tune --guidance` chose for this planner's cpu
+    #: models, over its defaults (docs/decisions.md: tuning-protocol; {}: its defaults won); each
+    #: variant has its own
+    tuned_guidance: dict[str, dict] = {}
 
     @classmethod
     def default_model_config(cls, env_name: str, profile: str):
@@ -82,17 +93,6 @@ class LearnedPlanner(Planner):
         model = cls.default_model_config(env_name, profile)
         return {k: getattr(model, k) if model is not None and hasattr(model, k) else getattr(train, k)
                 for k in cls.tuning_grid}
-    #: the guidance options that `fsdbench tune --guidance` varies: (the cost weight, the number of
-    #: guidance steps), keys of `guide_values`; None: no guidance grid
-    guidance_keys: tuple[str, str] | None = None
-    #: the grid about the planner's own guidance: weight x (1/3, 1, 3), steps x (1, 2), the same
-    #: for every planner (docs/decisions.md: tuning-protocol)
-    GUIDANCE_FACTORS = ((1 / 3, 1.0, 3.0), (1, 2))
-
-    #: environment -> the guidance values `fsdbench tune --guidance` chose for this planner's cpu
-    #: models, over its defaults (docs/decisions.md: tuning-protocol; {}: its defaults won); each
-    #: variant has its own
-    tuned_guidance: dict[str, dict] = {}
 
     def tuned_guidance_values(self) -> dict:
         """This planner's tuned guidance in its environment; a variant does not inherit its parent's

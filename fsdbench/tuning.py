@@ -65,7 +65,8 @@ def tune(method: str, env_name: str, profile: str = "cpu", steps: int | None = N
          progress: bool = True) -> Path:
     """Train and score every setting of the planner's grid (each resumes where it stopped, and
     finished evaluations are reused); writes <workdir>/tuning/<method>-<env>-<budget>.csv, one row
-    per setting, and returns its path. The best setting is the one with the highest valid rate."""
+    per setting (its score, whether it is the current setting, its validation loss), and returns
+    its path. The chosen setting is `best_setting`'s."""
     import pandas as pd
 
     from fsdbench.config import parse_settings
