@@ -228,3 +228,43 @@ def test_kinematics_cache_reproduces_the_parse_and_a_corrupt_file_is_rebuilt(wor
     assert "chain" in vars(p)  # the corrupt file was not used: the chain was parsed again
     assert torch.equal(rebuilt.spheres(q), fresh.spheres(q))
     assert files[0].stat().st_size > 200  # and rewritten
+
+
+TOY_URDF = """<robot name="toy">
+  <link name="base"/><link name="a"/><link name="b"/><link name="c"/><link name="d"/>
+  <link name="e"/><link name="f"/><link name="g"/>
+  <joint name="fix0" type="fixed"><parent link="base"/><child link="a"/>
+    <origin xyz="0.1 -0.2 0.3" rpy="0.3 -0.2 0.5"/></joint>
+  <joint name="j1" type="revolute"><parent link="a"/><child link="b"/><axis xyz="1 0 0"/>
+    <origin xyz="0 0.2 0.1" rpy="0 0.4 0"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="b"/><child link="c"/><axis xyz="0 1 1"/>
+    <origin xyz="0.3 0 0" rpy="0.1 0 -0.7"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="fix1" type="fixed"><parent link="c"/><child link="d"/><origin xyz="0 0 0.25" rpy="1.0 0 0"/></joint>
+  <joint name="fix2" type="fixed"><parent link="d"/><child link="e"/><origin xyz="0.05 0 0" rpy="0 0 0.6"/></joint>
+  <joint name="j3" type="revolute"><parent link="e"/><child link="f"/><axis xyz="0 0 -1"/>
+    <origin xyz="0 0.1 0.2" rpy="0 0 0"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="fix3" type="fixed"><parent link="f"/><child link="g"/><origin xyz="0.2 0 0.1" rpy="0 0.9 0"/></joint>
+</robot>"""
+
+
+def test_fused_kinematics_folds_fixed_frames_and_any_axis():
+    """A chain with a fixed frame at the root, two fixed frames between joints, a fixed tip, joint
+    axes x, (0, 1, 1) and −z, and spheres on fixed frames: the fused FK, which folds every fixed
+    frame into the next step, against Chain.forward_kinematics to 1e-7 m (float64; pytorch-kinematics
+    keeps the normalised axis in float32, |a| = 1 − 1.7e-8, which the fused FK renormalises)."""
+    import pytorch_kinematics as pk
+
+    from fsdbench.geometry.robots import ChainKinematics
+
+    chain = pk.build_chain_from_urdf(TOY_URDF).to(dtype=torch.float64)
+    frames = ["a", "b", "d", "e", "g"]
+    offsets = {"a": [(0.0, 0.0, 0.0), (0.1, 0.0, 0.0)], "b": [(0.0, 0.2, 0.0)], "d": [(0.0, 0.0, 0.1)],
+               "e": [(0.3, 0.1, 0.0)], "g": [(0.0, 0.0, 0.0), (0.05, 0.05, 0.05)]}
+    spheres = [(i, off) for i, name in enumerate(frames) for off in offsets[name]]
+    fused = ChainKinematics(chain, frames, spheres)
+    q = torch.as_tensor(np.random.default_rng(5).uniform(-3, 3, (300, 3)))
+    poses = chain.forward_kinematics(q)
+    reference = torch.cat([poses[name].transform_points(torch.tensor(offsets[name], dtype=torch.float64))
+                           for name in frames], dim=1)  # [M, S, 3]
+    assert (fused.spheres(q) - reference).abs().max() < 1e-7
+    assert fused._constants(torch.float64)[0][0][1] == "axis" and len(fused._constants(torch.float64)[0]) == 3

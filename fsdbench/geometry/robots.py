@@ -438,8 +438,9 @@ class ChainKinematics:
     ours: per frame one GEMM of the running rotation with the constant block [Rs | ps | the parent
     frame's sphere offsets], then the joint's rotation: for an axis ±z (every Panda joint) two columns
     recombined with cos q and sin q, for another axis Rodrigues' formula R = A + sin q · AK +
-    (1 − cos q) · AK² (block [Rs | Rs K | Rs K² | ps | …]); no 4×4 matrices, no Transform3d objects. Checked against
-    `Chain.forward_kinematics` in tests/test_fk.py."""
+    (1 − cos q) · AK² (block [Rs | Rs K | Rs K² | ps | …]); no 4×4 matrices, no Transform3d objects. A
+    fixed frame's constants fold into the next block at run time (`_constants`), so only moving joints
+    cost a GEMM. Checked against `Chain.forward_kinematics` in tests/test_fk.py."""
 
     def __init__(self, chain, frames, spheres):
         """`frames`: the frames that carry spheres, root to tip; `spheres`: (frame index, offset) each,
@@ -552,9 +553,33 @@ class ChainKinematics:
         return names
 
     def _constants(self, dtype):
+        """The run-time plan in `dtype`: the steps with every fixed frame folded into the next step
+        (a fixed frame's rotation and offset are constants, so the next block absorbs them and one
+        GEMM disappears), and the tip's spheres. The first step then starts from the identity and
+        needs no GEMM at all."""
         if dtype not in self._blocks:
-            self._blocks[dtype] = ([b.to(dtype) for _, _, b, _ in self.steps],
-                                   None if self.last is None else self.last.to(dtype))
+            import torch
+
+            plan, carry = [], None  # carry: a fixed step's (rotation [3, 3], offset [3, 1], emits [3, k])
+            for joint, (kind, sign), block, _ in self.steps:
+                n_rot = {"z": 3, "axis": 9, "fixed": 3}[kind]
+                rot_cols, trans, spheres = block[:, :n_rot], block[:, n_rot:n_rot + 1], block[:, n_rot + 1:]
+                if carry is not None:  # x ↦ rs x + ps applied first: rotate every column, shift the points
+                    rs, ps, early = carry
+                    rot_cols, trans, spheres = rs @ rot_cols, ps + rs @ trans, ps + rs @ spheres
+                    spheres = torch.cat([early, spheres], dim=1)
+                    carry = None
+                if kind == "fixed":
+                    carry = (rot_cols, trans, spheres)
+                    continue
+                plan.append((joint, kind, sign, torch.cat([rot_cols, trans, spheres], dim=1).to(dtype),
+                             spheres.shape[1]))
+            last = self.last
+            if carry is not None:  # a fixed tail: the tip's spheres in the last moving frame
+                rs, ps, early = carry
+                tip = ps + rs @ last if last is not None else last
+                last = early if tip is None else torch.cat([early, tip], dim=1)
+            self._blocks[dtype] = (plan, None if last is None or not last.shape[1] else last.to(dtype))
         return self._blocks[dtype]
 
     def spheres(self, q):
@@ -565,16 +590,18 @@ class ChainKinematics:
         """Sphere centres [M, 3, S] (coordinate-major, contiguous) for q [M, dof], in q's dtype."""
         import torch
 
-        blocks, last = self._constants(q.dtype)
+        plan, last = self._constants(q.dtype)
         M = q.shape[0]
         cos, sin = torch.cos(q)[:, :, None], torch.sin(q)[:, :, None]  # [M, dof, 1]
         out = torch.empty(M, 3, self.n_spheres, dtype=q.dtype)
-        rot = torch.eye(3, dtype=q.dtype).expand(M, 3, 3).contiguous()
-        pos = torch.zeros(M, 3, 1, dtype=q.dtype)
+        rot, pos = None, torch.zeros(M, 3, 1, dtype=q.dtype)  # rot None: the identity
         filled = 0
-        for (joint, (kind, sign), _, emit), block in zip(self.steps, blocks, strict=True):
-            prod = (rot.reshape(M * 3, 3) @ block).reshape(M, 3, -1)  # [M, 3, C]; a 2D GEMM is 2x a batched one
-            if emit:  # the previous frame's spheres: its position plus its rotation times their offsets
+        for joint, kind, sign, block, emit in plan:
+            if rot is None:  # the identity times the block: a broadcast view, no GEMM
+                prod = block.expand(M, *block.shape)
+            else:
+                prod = (rot.reshape(M * 3, 3) @ block).reshape(M, 3, -1)  # [M, 3, C]; a 2D GEMM is 2x a batched one
+            if emit:  # the previous frames' spheres: their position plus the rotation times their offsets
                 out[:, :, filled:filled + emit] = pos + prod[:, :, -emit:]
                 filled += emit
             if kind == "z":
@@ -582,15 +609,13 @@ class ChainKinematics:
                 a0, a1 = prod[:, :, 0], prod[:, :, 1]
                 rot = torch.stack([a0 * c + a1 * s, a1 * c - a0 * s, prod[:, :, 2]], dim=2)
                 pos = pos + prod[:, :, 3:4]
-            elif kind == "axis":
+            else:  # Rodrigues
                 c, s = cos[:, joint, :, None], sin[:, joint, :, None]
                 rot = torch.addcmul(torch.addcmul(prod[:, :, 0:3], s, prod[:, :, 3:6]), 1 - c, prod[:, :, 6:9]).contiguous()
                 pos = pos + prod[:, :, 9:10]
-            else:
-                rot = prod[:, :, 0:3].contiguous()
-                pos = pos + prod[:, :, 3:4]
         if last is not None:
-            out[:, :, filled:] = pos + (rot.reshape(M * 3, 3) @ last).reshape(M, 3, -1)
+            tip = last.expand(M, *last.shape) if rot is None else (rot.reshape(M * 3, 3) @ last).reshape(M, 3, -1)
+            out[:, :, filled:] = pos + tip
         return out
 
 
