@@ -124,8 +124,10 @@ def tune(method: str, env_name: str, profile: str = "cpu", steps: int | None = N
 def best_setting(table) -> int:
     """The index of the chosen row: the highest valid rate; a tie goes to the current setting when
     it is among the tied (a grid that cannot tell its settings apart changes nothing), else to the
-    first tied row in the grid's order (docs/decisions.md: tuning-protocol)."""
-    top = table[table["valid"] == table["valid"].max()]
+    first tied row in the grid's order (docs/decisions.md: tuning-protocol). Rates equal to 1e-9
+    are tied: a mean of per-query fractions depends on the order of its terms in the last bits."""
+    valid = table["valid"].round(9)
+    top = table[valid == valid.max()]
     current = top[top["current"].astype(bool)]
     return int((current if len(current) else top).index[0])
 

@@ -62,6 +62,8 @@ def test_best_setting_breaks_ties_towards_the_current_setting_then_the_grid_orde
     assert best_setting(table([0.2, 0.3, 0.3], [True, False, False])) == 1
     assert best_setting(table([0.1, 0.3, 0.3], [False, False, True])) == 2
     assert best_setting(table([0.4, 0.3, 0.3], [False, False, True])) == 0
+    # 357 of 400 valid samples both, summed in different orders: a tie, not the last bit's argmax
+    assert best_setting(table([0.8924999999999998, 0.8925000000000001], [False, False])) == 0
 
 
 @pytest.mark.parametrize("kw, message", [({}, "--steps S or --budget-tflop B"),
