@@ -309,7 +309,7 @@ class MPDPlanner(LearnedPlanner):
         return self.load(N)
 
     guidance_keys = ("w_collision", "n_guide_steps")
-    tuned_guidance = {"dense2d": {}, "simple2d": {"w_collision": 0.03}}
+    tuned_guidance = {"dense2d": {}, "simple2d": {"w_collision": 0.03}, "spheres3d": {}, "warehouse": {}}
 
     def guide_values(self) -> dict:
         return {**self.guide_defaults, **self.tuned_guidance_values(),
@@ -407,7 +407,8 @@ class MPDCLPlanner(MPDPlanner):
     description = "Extension: MPD trained with the collision hinge on x̂₀ added to its loss (as fsdmp-cl)"
     table_block = "extension"
     train_defaults = {"collision_weight": 10.0}
-    tuned_guidance = {"dense2d": {"n_guide_steps": 10}, "simple2d": {"n_guide_steps": 10}}
+    tuned_guidance = {"dense2d": {"n_guide_steps": 10}, "simple2d": {"n_guide_steps": 10}, "spheres3d": {},
+                      "warehouse": {}}
 
 
 class MPDRetrainPlanner(MPDPlanner):

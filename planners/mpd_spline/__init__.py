@@ -280,7 +280,9 @@ class MPDSplinePlanner(LearnedPlanner):
                     clip_value=1.0, n_guide_steps=4, start_fraction=0.2 if self.env.name == "warehouse" else 0.3)
 
     guidance_keys = ("w_collision", "n_guide_steps")
-    tuned_guidance = {"dense2d": {"w_collision": 10 / 3, "n_guide_steps": 8}, "simple2d": {"n_guide_steps": 8}}
+    tuned_guidance = {"dense2d": {"w_collision": 10 / 3, "n_guide_steps": 8}, "simple2d": {"n_guide_steps": 8},
+                      "spheres3d": {"w_collision": 30.0, "n_guide_steps": 8},
+                      "warehouse": {"w_collision": 30.0, "n_guide_steps": 8}}
 
     def guide_values(self) -> dict:
         d = self.guide_defaults()
@@ -374,4 +376,5 @@ class MPDSplineCLPlanner(MPDSplinePlanner):
     name = "mpd-spline-cl"
     description = "Extension: MPD-Spline trained with the collision hinge on x̂₀ added to its loss (as fsdmp-cl)"
     train_defaults = {"collision_weight": 10.0}
-    tuned_guidance = {"dense2d": {"w_collision": 10 / 3, "n_guide_steps": 8}, "simple2d": {}}
+    tuned_guidance = {"dense2d": {"w_collision": 10 / 3, "n_guide_steps": 8}, "simple2d": {}, "spheres3d": {},
+                      "warehouse": {"n_guide_steps": 8}}
