@@ -243,6 +243,22 @@ def test_rrtconnect_says_when_the_wall_clock_cap_stopped_it():
     assert timed_out.capped and timed_out.path is None
 
 
+
+def test_rrtconnect_set_up_is_freed_after_its_last_use():
+    """OMPL holds the motion validator where Python's collector cannot see; the set-up must not be
+    reachable from it, or every query of an `ompl-rrtconnect` cell keeps its planner alive."""
+    import gc
+    import weakref
+
+    env = get_env("simple2d")
+    rrt, cfg = get_planner_class("ompl-rrtconnect")(env, seed=0)._setup("extra")
+    result = rrt.solve(Q_S, Q_G, cfg.rrt_max_iterations, 60.0)
+    assert result.edge_checks > 0
+    alive = weakref.ref(rrt)
+    del rrt
+    gc.collect()
+    assert alive() is None
+
 # ---- GPMP ------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("N", [64, 128])
 def test_gpmp_planner(N):

@@ -61,11 +61,13 @@ class RRTConnectPlanner:
 
         self.ss.setStateValidityChecker(is_valid)
         si = self.ss.getSpaceInformation()
-        outer = self
+        # the validator lives inside OMPL's SpaceInformation, where Python's collector cannot see;
+        # a reference back to this object would keep the whole set-up alive after its last use
+        self._edge_count = edge_count = [0]
 
         class BatchedMotionValidator(ob.MotionValidator):
             def checkMotion(self, s1, s2, *args):  # noqa: N802 (OMPL API name)
-                outer.edge_checks += 1
+                edge_count[0] += 1
                 a = np.fromiter((s1[i] for i in range(dof)), float, dof)
                 b = np.fromiter((s2[i] for i in range(dof)), float, dof)
                 return bool(edge_valid(a, b))
@@ -77,7 +79,11 @@ class RRTConnectPlanner:
         if planner_range > 0:
             self.planner.setRange(float(planner_range))
         self.ss.setPlanner(self.planner)
-        self.edge_checks = 0
+
+    @property
+    def edge_checks(self) -> int:
+        """Edges the validator checked in the last `solve`."""
+        return self._edge_count[0]
 
     def solve(self, q_start: np.ndarray, q_goal: np.ndarray, max_iterations: int,
               time_limit: float, simplify: str | None = None) -> RRTResult:
@@ -108,7 +114,7 @@ class RRTConnectPlanner:
             capped[0] = time.perf_counter() > deadline
             return capped[0]
 
-        self.edge_checks = 0
+        self._edge_count[0] = 0
         self.ss.solve(ob.PlannerTerminationCondition(stop))
         path = None
         if self.ss.haveExactSolutionPath():
