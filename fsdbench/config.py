@@ -120,7 +120,10 @@ class DatasetConfig:
         base = {
             "smoke": dict(contexts=3, per_context=4, rrt_time_limit=2.0, gpmp_max_iters=30),
             "cpu": dict(contexts=200 if panda else 500, per_context=20),
-            "paper": dict(contexts=500, per_context=20, rrt_time_limit=30.0),
+            # the reference refines with 500 GPMP2 iterations, one at a time, no stopping rule
+            # (mpd-reference §2.2); the cpu profile stops at the tolerance (docs/experiments.md)
+            "paper": dict(contexts=500, per_context=20, rrt_time_limit=30.0, gpmp_max_iters=500,
+                          gpmp_relative_tol=0.0),
         }[profile]
         base["rrt_range"] = 0.3 if not panda else 0.7854  # MPD RRTConnect n_radius (mpd-reference §7.1)
         cfg = cls(profile=profile, **base)

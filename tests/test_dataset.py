@@ -145,6 +145,15 @@ def test_a_stronger_gp_prior_gives_smoother_paths_on_the_same_contexts(smoke_sim
     assert energy < 0.9 * raw.first_contexts(2).shape_stats()["accel_energy"]
 
 
+def test_the_paper_profile_refines_with_the_references_500_gpmp_iterations():
+    """mpd-reference §2.2: 500 GPMP2 iterations, no stopping rule; the options still override it."""
+    for robot in ("pointmass", "panda"):
+        paper = DatasetConfig.for_env("paper", robot)
+        assert (paper.gpmp_max_iters, paper.gpmp_relative_tol) == (500, 0.0)
+        assert DatasetConfig.for_env("paper", robot, gpmp_relative_tol=1e-3).gpmp_relative_tol == 1e-3
+        assert DatasetConfig.for_env("cpu", robot).gpmp_relative_tol is None
+
+
 @pytest.mark.parametrize("flag, value", [("gpmp_max_iters", 0), ("gpmp_sigma_gp", -0.1), ("gpmp_relative_tol", 1.5)])
 def test_bad_gpmp_settings(flag, value):
     with pytest.raises(UserError, match="--gpmp-"):

@@ -104,7 +104,7 @@ class FSDMPPlanner(LearnedPlanner):
                 "collision_tmax": cfg.collision_loss_tmax}
 
     guidance_keys = ("weight", "extra_steps")
-    tuned_guidance = {"dense2d": {"extra_steps": 320}, "simple2d": {}}
+    tuned_guidance = {"dense2d": {"extra_steps": 320}, "simple2d": {}, "spheres3d": {"extra_steps": 320}}
 
     def guide_values(self) -> dict:
         return asdict(self.guide_config())
@@ -219,7 +219,8 @@ class FSDMPCLPlanner(FSDMPPlanner):
     name = "fsdmp-cl"
     description = "Extension: FSD-MP trained with a collision hinge on x̂₀ added to the paper's loss"
     model_overrides = {"collision_loss": 10.0}
-    tuned_guidance = {"dense2d": {"extra_steps": 320}, "simple2d": {"weight": 10 / 3}}
+    tuned_guidance = {"dense2d": {"extra_steps": 320}, "simple2d": {"weight": 10 / 3},
+                      "spheres3d": {"extra_steps": 320}}
 
 
 class FSDMPClampPlanner(FSDMPPlanner):
