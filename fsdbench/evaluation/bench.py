@@ -149,9 +149,10 @@ def checker_section(threads=(1, 2), say=print) -> list[str]:
                 valid = checker.check(trajs).valid.mean()
                 say(f"checker {env} {family} N={N}, {t} thread(s): {early:,.1f} traj/s (exhaustive {full:,.1f})")
                 lines.append(f"| {env} | {family} | {N} | {t} | {early:,.1f} | {full:,.1f} | {valid:.0%} |")
-    if missing:
-        lines += ["", "Dataset trajectories need the environment's dataset in the work directory "
-                  "(`fsdbench dataset --env E`)."]
+    # the first 100 trajectories come from the first contexts, so a partial build measures the same ones
+    lines += ["", "Dataset trajectories: the first 100 of the work directory's dataset, which its first contexts "
+              "hold (`fsdbench dataset --env E --contexts 5` builds five of 20 trajectories each)"
+              + ("; a row without a dataset says so." if missing else ".")]
     torch.set_num_threads(before)
     return lines + [""]
 
