@@ -356,6 +356,15 @@ def test_rows_of_another_checkpoint_are_redone(tmp_path):
     assert not store.has("simple2d", "train", "fsdmp", 64, 1, checkpoint="aaaa")
 
 
+def test_a_row_with_a_null_stream_is_an_eval_stream_row(tmp_path):
+    """Rows read back from a per-query CSV (older rows there have no stream) are the eval stream's."""
+    store = ResultStore(tmp_path / "s")
+    key = ("warehouse", "train", "gpmp", 64, 0)
+    store.write(dict(zip(("env", "setting", "method", "N", "query"), key, strict=True), checkpoint_id=None,
+                     stream=None, valid=1.0))
+    assert store.has(*key) and not store.has(*key, stream="val")
+
+
 def test_rows_made_with_other_planner_settings_are_redone(tmp_path):
     """A changed sampler or guidance default (e.g. a per-environment guidance weight) redoes the
     rows: the row records the planner's settings id, and the FSD-MP id covers the guidance config."""

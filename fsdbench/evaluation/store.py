@@ -62,7 +62,8 @@ class ResultStore:
             row = json.loads(p.read_text())
         except (json.JSONDecodeError, OSError):
             return False  # unreadable: evaluate again (the rewrite is atomic)
-        if row.get("checkpoint_id") != checkpoint or row.get("stream", "eval") != stream:
+        # a null stream is eval's, as a missing one (rows read back from a per-query CSV)
+        if row.get("checkpoint_id") != checkpoint or (row.get("stream") or "eval") != stream:
             return False
         if "settings_id" not in row:
             self.unchecked_settings.add(str(p.parent.relative_to(self.root)))
