@@ -25,6 +25,16 @@ from fsdbench.data.storage import atomic_write_bytes
 from fsdbench.errors import UserError
 
 ROW_NAME = "q{:04d}.json"  # a row's file in its cell's folder
+DEFAULT_STREAM = "eval"  # the stream of a row that names none (older rows; a per-query CSV's empty cells)
+
+
+def row_streams(rows):
+    """Each row's query stream, DEFAULT_STREAM where the DataFrame has no stream or a null one."""
+    import pandas as pd
+
+    if "stream" not in rows:
+        return pd.Series(DEFAULT_STREAM, index=rows.index)
+    return rows["stream"].fillna(DEFAULT_STREAM)
 
 
 class ResultStore:
@@ -62,8 +72,7 @@ class ResultStore:
             row = json.loads(p.read_text())
         except (json.JSONDecodeError, OSError):
             return False  # unreadable: evaluate again (the rewrite is atomic)
-        # a null stream is eval's, as a missing one (rows read back from a per-query CSV)
-        if row.get("checkpoint_id") != checkpoint or (row.get("stream") or "eval") != stream:
+        if row.get("checkpoint_id") != checkpoint or (row.get("stream") or DEFAULT_STREAM) != stream:
             return False
         if "settings_id" not in row:
             self.unchecked_settings.add(str(p.parent.relative_to(self.root)))
@@ -147,7 +156,7 @@ class ResultStore:
         new = self.rows()
         if not len(new):
             raise UserError(f"the results store {self.root} is empty; run `fsdbench eval` first")
-        if "stream" in new and (new["stream"].fillna("eval") != "eval").any():
+        if (row_streams(new) != DEFAULT_STREAM).any():
             raise UserError(f"the results store {self.root} holds validation-stream rows; only eval-stream rows "
                             "go into a per-query CSV of the tables")
         old = pd.read_csv(path) if path.is_file() else new.iloc[:0]

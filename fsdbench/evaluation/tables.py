@@ -11,6 +11,7 @@ import pandas as pd
 
 from fsdbench.errors import UserError
 from fsdbench.evaluation.metrics import bootstrap_interval, wilson_interval
+from fsdbench.evaluation.store import row_streams
 from fsdbench.registry import get_env, split_method
 
 ENVS = ("simple2d", "dense2d", "spheres3d", "warehouse")
@@ -313,7 +314,7 @@ def select_queries(rows: pd.DataFrame, query_set: str = "reference", queries: in
     if query_set == "dataset" or not len(rows):
         return first_queries(rows, queries)
     keep = []
-    streams = rows["stream"].fillna("eval") if "stream" in rows else pd.Series("eval", index=rows.index)
+    streams = row_streams(rows)
     for (env_name, setting, stream), g in rows.groupby(["env", "setting", streams]):
         index = query_sets.set_indices(get_env(env_name), setting, int(g["query"].max()) + 1, query_set, kind=stream)
         keep.append(g[g["query"].isin(index[:queries] if queries is not None else index)])
