@@ -697,9 +697,13 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
              stream: str = typer.Option("eval", "--stream",
                                         help="eval: the tables' queries | val: the validation queries, for "
                                              "tuning (never tune on eval)"),
+             reuse: Path = typer.Option(None, "--reuse",
+                                        help="a per-query CSV (results/per_query.csv): its rows of the same "
+                                             "model, settings, samples and seed are copied, not recomputed"),
              executor: str = ExecutorOpt, ray_address: str = RayAddressOpt,
              device: str = DeviceOpt, workdir: Path = WorkdirOpt):
-    """Evaluate planners on the first --queries queries of the query set; finished rows are skipped."""
+    """Evaluate planners on the first --queries queries of the query set; finished rows are skipped
+    (and, with --reuse, rows a released CSV already has)."""
     _set_workdir(workdir)
     _use_device(device)
     from fsdbench.config import check_profile
@@ -723,7 +727,8 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
         raise UserError(f"unknown query stream '{stream}'; valid: eval, val")
     spec = EvalSpec(parse_env_list(env), parse_methods(methods),
                     ["train", "extra"] if setting == "both" else [setting], list(N), queries, samples, seed,
-                    parse_shard(shard), profile, checker, query_set=query_set, stream=stream)
+                    parse_shard(shard), profile, checker, query_set=query_set, stream=stream,
+                    reuse=None if reuse is None else str(reuse))
     console = _console()
     if store is None and stream == "val":
         from fsdbench.runtime import workdir as wd
@@ -731,7 +736,7 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
         store = wd() / "store-val"
     st = _store(store)
     out = run(spec, st, console=console, executor=_executor(executor, ray_address))
-    if not out["written"] and not out["skipped"] and out["notes"]:  # e.g. the one named planner has no model
+    if not out["written"] and not out["skipped"] and not out["reused"] and out["notes"]:  # e.g. the one named planner has no model
         more = f" (and {len(out['notes']) - 1} more cells)" if len(out["notes"]) > 1 else ""
         raise UserError(f"nothing to evaluate: {out['notes'][0]}{more}")
     if stream == "eval":  # `table` reads eval-stream stores; a val store is compared with `paired --store`
@@ -739,7 +744,9 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
     for note in out["notes"]:
         console.print(f"[yellow]note:[/] {note}")
     n = st.consolidate(st.root / "rows.csv")
-    console.print(f"{out['written']} rows written, {out['skipped']} already present; store {st.root} ({n} rows)")
+    reused = f", {out['reused']} copied from {reuse}" if reuse is not None else ""
+    console.print(f"{out['written']} rows written, {out['skipped']} already present{reused}; store {st.root} "
+                  f"({n} rows)")
 
 
 @app.command()

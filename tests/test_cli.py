@@ -93,6 +93,8 @@ COMMANDS: dict[str, tuple[list[str], bool]] = {
     "train-device-cuda": (["train", "fsdmp", "--env", "simple2d", "--profile", "smoke", "--device", "cuda"], False),
     "eval-bad-device": (["eval", "--env", "simple2d", "--methods", "linear", "--device", "tpu"], False),
     "eval-bad-executor": (["eval", "--env", "simple2d", "--methods", "linear", "--executor", "dask"], False),
+    "eval-reuse-not-a-table": (["eval", "--env", "simple2d", "--methods", "linear", "--queries", "1", "--reuse",
+                                __file__], False),
     "reproduce-paper-on-cpu": (["reproduce", "--profile", "paper", "--env", "simple2d", "--methods", "fsdmp"], False),
     "plan-fsdmp-no-model": (["plan", "--method", "fsdmp", "--env", "simple2d", "--query", "0"], False),
     "eval-fsdmp-no-model": (["eval", "--env", "simple2d", "--methods", "fsdmp", "--N", "64", "--setting", "train",
@@ -410,6 +412,7 @@ def test_unknown_env_lists_valid_names(cli):
         ("bench-bad-section", "unknown bench section 'gpu'; valid: all, checker"),
         ("eval-bad-device", "valid: auto | cpu | cuda[:i] | mps"),
         ("eval-bad-executor", "unknown executor 'dask'; valid: local, ray"),
+        ("eval-reuse-not-a-table", "not a per-query CSV"),
         ("reproduce-paper-on-cpu", "add --yes to run it here"),
     ],
 )

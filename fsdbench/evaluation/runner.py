@@ -5,6 +5,7 @@ from __future__ import annotations
 import platform
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -31,6 +32,9 @@ class EvalSpec:
     stream: str = "eval"
     #: method -> planner options (JSON-able) beyond its defaults (`fsdbench tune --guidance`)
     planner_options: dict = field(default_factory=dict)
+    #: a per-query CSV (results/per_query.csv) whose rows of the same model, settings, samples and
+    #: seed are copied into the store instead of evaluated again (extending a released cell)
+    reuse: str | None = None
 
 
 def parse_methods(spec: str) -> list[str]:
@@ -74,6 +78,7 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True, executor=Non
     `executor` (`fsdbench.executors`): None or local evaluates every cell here, a row at a time;
     ray evaluates each cell's missing queries as tasks of `QUERIES_PER_TASK` queries. The driver
     writes every row, so the store's rows are the same either way."""
+    from fsdbench.evaluation.store import row_matches
     from fsdbench.evaluation.tables import NOT_APPLICABLE
     from fsdbench.learned import print_model_origin
     from fsdbench.registry import get_env
@@ -82,7 +87,8 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True, executor=Non
     torch_setup()
     _CACHE.clear()  # planners and query sets of this run only (a model may have changed since)
     store.claim_stream(spec.stream)
-    notes, written, skipped, origins = [], 0, 0, set()
+    notes, written, skipped, reused, origins = [], 0, 0, 0, set()
+    reusable = _reusable_rows(spec.reuse)
     remote = executor is not None and executor.name != "local"
     units = []
     i_shard, n_shard = spec.shard
@@ -127,8 +133,15 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True, executor=Non
                             continue
                         ckpt = _checkpoint_info(planner).get("checkpoint_id")
                         settings_id = planner.settings_id(setting == "extra")
-                        todo = [q for q in mine if not store.has(env_name, setting, method, N, q, checkpoint=ckpt,
-                                                                 settings=settings_id, stream=spec.stream)]
+                        same = dict(checkpoint=ckpt, settings=settings_id, stream=spec.stream, samples=spec.samples,
+                                    seed=spec.seed)
+                        todo = [q for q in mine if not store.has(env_name, setting, method, N, q, **same)]
+                        for q in list(todo):
+                            row = reusable.get((env_name, setting, method, N, q))
+                            if row is not None and row_matches(row, **same):
+                                store.write(row)
+                                todo.remove(q)
+                                reused += 1
                         skipped += len(mine) - len(todo)
                         if not todo:
                             continue
@@ -148,7 +161,34 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True, executor=Non
     for cell in sorted(store.unchecked_settings):
         notes.append(f"{cell}: rows kept from before planner settings were recorded (not checked against "
                      f"the current settings); delete {store.root / cell} to redo them")
-    return {"written": written, "skipped": skipped, "notes": notes}
+    return {"written": written, "skipped": skipped, "reused": reused, "notes": notes}
+
+
+def _reusable_rows(path: str | None) -> dict[tuple, dict]:
+    """The rows of a per-query CSV by (env, setting, method, N, query), empty cells as None."""
+    if path is None:
+        return {}
+    import math
+
+    import pandas as pd
+
+    from fsdbench.evaluation.store import ResultStore
+
+    valid = "valid: a per-query CSV that `fsdbench merge` wrote, such as results/per_query.csv"
+    if not Path(path).is_file():
+        raise UserError(f"--reuse {path}: no such file; {valid}")
+    try:
+        table = pd.read_csv(path)
+    except (OSError, ValueError) as exc:
+        raise UserError(f"--reuse {path}: not a per-query CSV ({str(exc).splitlines()[0]}); {valid}") from None
+    missing = [c for c in (*ResultStore.ROW_KEY, "checkpoint_id", "samples") if c not in table.columns]
+    if missing:
+        raise UserError(f"--reuse {path}: not a per-query CSV (no column {', '.join(missing)}); {valid}")
+    out = {}
+    for row in table.to_dict("records"):
+        row = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
+        out[row["env"], row["setting"], row["method"], int(row["N"]), int(row["query"])] = row
+    return out
 
 
 # ---- one unit's evaluation (here, or in a Ray worker) -----------------------------------------
@@ -242,7 +282,6 @@ def worker_context() -> dict:
     """What a worker process needs of the driver's set-up: the work directory (absolute), the
     shipped models' home and the device."""
     import os
-    from pathlib import Path
 
     from fsdbench.device import current
     from fsdbench.runtime import workdir

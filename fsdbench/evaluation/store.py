@@ -37,6 +37,20 @@ def row_streams(rows):
     return rows["stream"].fillna(DEFAULT_STREAM)
 
 
+def row_matches(row: dict, checkpoint: str | None, settings: str | None, stream: str = DEFAULT_STREAM,
+                samples: int | None = None, seed: int | None = None) -> bool:
+    """Whether a stored row is the row this run would write: produced by `checkpoint` (None: a
+    planner without one) with the planner settings `settings` on the query stream `stream` (a row
+    without one is of the eval stream), and, where given, with `samples` samples and seed `seed`.
+    A row that predates settings ids matches any settings."""
+    if row.get("checkpoint_id") != checkpoint or (row.get("stream") or DEFAULT_STREAM) != stream:
+        return False
+    if "settings_id" in row and row["settings_id"] != settings:
+        return False
+    return all(want is None or row.get(key) is None or int(row[key]) == want
+               for key, want in (("samples", samples), ("seed", seed)))
+
+
 class ResultStore:
     CELL = ("env", "setting", "method", "N")  # one (planner, resolution) entry of a table
     ROW_KEY = (*CELL, "query")
@@ -60,11 +74,11 @@ class ResultStore:
         return self.root / env / setting / method / f"N{N}" / ROW_NAME.format(query)
 
     def has(self, env: str, setting: str, method: str, N: int, query: int, checkpoint: str | None = None,
-            settings: str | None = None, stream: str = "eval") -> bool:
-        """Whether the row exists and was produced by `checkpoint` (None: a planner without one) with
-        the planner settings `settings` on the query stream `stream` (rows without one are of the
-        eval stream). A row written before settings were recorded matches any settings; it is
-        counted in `unchecked_settings` so that the caller can say so."""
+            settings: str | None = None, stream: str = "eval", samples: int | None = None,
+            seed: int | None = None) -> bool:
+        """Whether the row exists and `row_matches` the run. A row written before settings were
+        recorded matches any settings; it is counted in `unchecked_settings` so that the caller can
+        say so."""
         p = self.row_path(env, setting, method, N, query)
         if not p.exists():
             return False
@@ -72,12 +86,11 @@ class ResultStore:
             row = json.loads(p.read_text())
         except (json.JSONDecodeError, OSError):
             return False  # unreadable: evaluate again (the rewrite is atomic)
-        if row.get("checkpoint_id") != checkpoint or (row.get("stream") or DEFAULT_STREAM) != stream:
+        if not row_matches(row, checkpoint, settings, stream, samples, seed):
             return False
         if "settings_id" not in row:
             self.unchecked_settings.add(str(p.parent.relative_to(self.root)))
-            return True
-        return row["settings_id"] == settings
+        return True
 
     def begin_cell(self, env: str, setting: str, method: str, N: int, queries: list[int]) -> Path:
         """Mark the cell as being evaluated for `queries`; returns the marker for `end_cell`."""
