@@ -298,6 +298,34 @@ def test_guidance_lowers_collision_cost():
 
 
 
+def test_guide_steps_only_the_samples_still_moving_with_the_same_result():
+    """_guide drops a sample from its batch once its cost gradient is zero; every sample ends where
+    the plain loop (each step moving the whole batch) puts it, and a collision-free one stays put."""
+    from fsdbench.diffusion.sampling import _guide
+
+    torch.manual_seed(0)
+    env = get_env("simple2d")
+    m = _model()
+    q_s = torch.tensor([[-0.7, 0.3334], [-0.7, 0.3334], [-0.9, -0.9], [-0.7, 0.3334]])
+    q_g = torch.tensor([[-0.1, 0.3334], [-0.1, 0.3334], [-0.8, -0.9], [-0.1, 0.3334]])  # sample 2 is clear
+    cost = TrajectoryCost(env, "train", margin=0.03)
+    g = GuideConfig(weight=1.0, clip=0.05)
+    b0 = torch.randn(4, m.cfg.modes, 2) * 0.01
+    assert cost(m.to_trajectory(b0, q_s, q_g, 64))[2] == 0 and (cost(m.to_trajectory(b0, q_s, q_g, 64)) > 0).sum() == 3
+
+    plain = b0.clone()
+    for _ in range(12):
+        with torch.enable_grad():
+            b = plain.detach().requires_grad_(True)
+            (grad,) = torch.autograd.grad(cost(m.to_trajectory(b, q_s, q_g, 64)).sum(), b)
+        step = m.prior.precondition(-grad, wrt="coeffs")
+        step = step * (g.clip / step.flatten(1).norm(dim=1).clamp_min(1e-12)).clamp(max=1.0)[:, None, None]
+        plain = plain + g.weight * step
+    out = _guide(m, b0, q_s, q_g, 64, cost, g, 12)
+    assert torch.allclose(out, plain, rtol=0, atol=1e-6)
+    assert torch.equal(out[2], b0[2])
+
+
 def test_joint_limit_hinge_keeps_guided_samples_inside_the_limits():
     """The joint-limit term of the guidance cost is zero inside [lo + ε, hi − ε] and its gradient
     pulls a configuration that is past a limit back inside."""

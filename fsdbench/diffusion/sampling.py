@@ -10,17 +10,26 @@ from fsdbench.diffusion.schedules import cosine_alpha_bar
 
 def _guide(model, b0, q_s, q_g, N: int, cost: TrajectoryCost, cfg: GuideConfig, steps: int):
     """Move the clean estimate b0 down the cost gradient, preconditioned by F⁻¹C, clipped per sample.
-    The cost is evaluated on `cfg.cost_grid(N)` waypoints (b0 is resolution-free)."""
+    The cost is evaluated on `cfg.cost_grid(N)` waypoints (b0 is resolution-free). A sample whose
+    gradient is zero does not move, so it would get the same zero gradient at every later step of
+    this call: it leaves the batch, and the steps cost only the samples still moving
+    (docs/decisions.md: guide-active-set)."""
     G = cfg.cost_grid(N)
+    b0 = b0.detach().clone()
+    active = torch.arange(b0.shape[0])
     for _ in range(steps):
         with torch.enable_grad():
-            b = b0.detach().requires_grad_(True)
-            J = cost(model.to_trajectory(b, q_s, q_g, G)).sum()
+            b = b0[active].requires_grad_(True)
+            J = cost(model.to_trajectory(b, q_s[active], q_g[active], G)).sum()
             (g,) = torch.autograd.grad(J, b)
+        moving = g.flatten(1).abs().amax(dim=1) > 0
+        active, g = active[moving], g[moving]
+        if not len(active):
+            break
         step = model.prior.precondition(-g, wrt="coeffs")
         norm = step.flatten(1).norm(dim=1).clamp_min(1e-12)
         step = step * (cfg.clip / norm).clamp(max=1.0)[:, None, None]
-        b0 = b0.detach() + cfg.weight * step
+        b0[active] = b0[active] + cfg.weight * step
     return b0
 
 
