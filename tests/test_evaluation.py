@@ -115,7 +115,8 @@ def test_eval_resume_and_idempotence(workdir, tmp_path):
 
 def test_eval_extends_a_released_cell_with_the_rows_of_its_csv(workdir, tmp_path):
     """--reuse copies a per-query CSV's rows of the same run and evaluates only the other queries: the
-    store equals a fresh evaluation's; rows made with another sample count are evaluated again."""
+    store equals a fresh evaluation's; rows made with another sample count or checker are evaluated
+    again."""
     released = ResultStore(tmp_path / "released")
     run(_spec(queries=2), released, progress=False)
     csv = tmp_path / "per_query.csv"
@@ -124,12 +125,13 @@ def test_eval_extends_a_released_cell_with_the_rows_of_its_csv(workdir, tmp_path
     run(_spec(), fresh, progress=False)
     extended = ResultStore(tmp_path / "extended")
     out = run(_spec(reuse=str(csv)), extended, progress=False)
-    assert out["reused"] == 2 * 2 * 2 and out["written"] == 2 * 2 * 2
+    assert out["reused"] == 2 * 2 * 2 and out["written"] == 2 * 2 * 2 and out["skipped"] == 0
     cols = ["env", "setting", "method", "N", "query", "samples", "valid", "success", "n_valid", "path_length_mean"]
     pd.testing.assert_frame_equal(fresh.rows().sort_values(cols[:5])[cols].reset_index(drop=True),
                                   extended.rows().sort_values(cols[:5])[cols].reset_index(drop=True))
-    other = run(_spec(samples=3, reuse=str(csv)), ResultStore(tmp_path / "other"), progress=False)
-    assert other["reused"] == 0 and other["written"] == 4 * 2 * 2
+    for other in (dict(samples=3), dict(checker="mpd")):
+        out = run(_spec(reuse=str(csv), **other), ResultStore(tmp_path / str(other)), progress=False)
+        assert out["reused"] == 0 and out["written"] == 4 * 2 * 2
 
 
 def test_shards_merge_to_unsharded(workdir, tmp_path):

@@ -322,7 +322,7 @@ def test_guide_steps_only_the_samples_still_moving_with_the_same_result():
         step = step * (g.clip / step.flatten(1).norm(dim=1).clamp_min(1e-12)).clamp(max=1.0)[:, None, None]
         plain = plain + g.weight * step
     out = _guide(m, b0, q_s, q_g, 64, cost, g, 12)
-    assert torch.allclose(out, plain, rtol=0, atol=1e-6)
+    assert torch.equal(out, plain)
     assert torch.equal(out[2], b0[2])
 
 

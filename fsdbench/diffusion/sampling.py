@@ -16,20 +16,20 @@ def _guide(model, b0, q_s, q_g, N: int, cost: TrajectoryCost, cfg: GuideConfig, 
     (docs/decisions.md: guide-active-set)."""
     G = cfg.cost_grid(N)
     b0 = b0.detach().clone()
-    active = torch.arange(b0.shape[0])
+    active = torch.arange(b0.shape[0], device=b0.device)
     for _ in range(steps):
         with torch.enable_grad():
             b = b0[active].requires_grad_(True)
             J = cost(model.to_trajectory(b, q_s[active], q_g[active], G)).sum()
             (g,) = torch.autograd.grad(J, b)
-        moving = g.flatten(1).abs().amax(dim=1) > 0
-        active, g = active[moving], g[moving]
+        moving = (g != 0).flatten(1).any(dim=1)  # a NaN gradient keeps its sample, as the whole-batch loop would
+        active, g, b = active[moving], g[moving], b.detach()[moving]
         if not len(active):
             break
         step = model.prior.precondition(-g, wrt="coeffs")
         norm = step.flatten(1).norm(dim=1).clamp_min(1e-12)
         step = step * (cfg.clip / norm).clamp(max=1.0)[:, None, None]
-        b0[active] = b0[active] + cfg.weight * step
+        b0[active] = b + cfg.weight * step
     return b0
 
 

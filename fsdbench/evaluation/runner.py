@@ -134,15 +134,15 @@ def run(spec: EvalSpec, store, console=None, progress: bool = True, executor=Non
                         ckpt = _checkpoint_info(planner).get("checkpoint_id")
                         settings_id = planner.settings_id(setting == "extra")
                         same = dict(checkpoint=ckpt, settings=settings_id, stream=spec.stream, samples=spec.samples,
-                                    seed=spec.seed)
+                                    seed=spec.seed, checker=spec.checker)
                         todo = [q for q in mine if not store.has(env_name, setting, method, N, q, **same)]
+                        skipped += len(mine) - len(todo)
                         for q in list(todo):
                             row = reusable.get((env_name, setting, method, N, q))
                             if row is not None and row_matches(row, **same):
                                 store.write(row)
                                 todo.remove(q)
                                 reused += 1
-                        skipped += len(mine) - len(todo)
                         if not todo:
                             continue
                         tasks[env_name, method, setting, N] = (
@@ -168,8 +168,6 @@ def _reusable_rows(path: str | None) -> dict[tuple, dict]:
     """The rows of a per-query CSV by (env, setting, method, N, query), empty cells as None."""
     if path is None:
         return {}
-    import math
-
     import pandas as pd
 
     from fsdbench.evaluation.store import ResultStore
@@ -178,7 +176,7 @@ def _reusable_rows(path: str | None) -> dict[tuple, dict]:
     if not Path(path).is_file():
         raise UserError(f"--reuse {path}: no such file; {valid}")
     try:
-        table = pd.read_csv(path)
+        table = pd.read_csv(path, dtype={"checkpoint_id": str, "settings_id": str})
     except (OSError, ValueError) as exc:
         raise UserError(f"--reuse {path}: not a per-query CSV ({str(exc).splitlines()[0]}); {valid}") from None
     missing = [c for c in (*ResultStore.ROW_KEY, "checkpoint_id", "samples") if c not in table.columns]
@@ -186,7 +184,7 @@ def _reusable_rows(path: str | None) -> dict[tuple, dict]:
         raise UserError(f"--reuse {path}: not a per-query CSV (no column {', '.join(missing)}); {valid}")
     out = {}
     for row in table.to_dict("records"):
-        row = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()}
+        row = {k: (None if pd.isna(v) else v) for k, v in row.items()}
         out[row["env"], row["setting"], row["method"], int(row["N"]), int(row["query"])] = row
     return out
 

@@ -38,17 +38,18 @@ def row_streams(rows):
 
 
 def row_matches(row: dict, checkpoint: str | None, settings: str | None, stream: str = DEFAULT_STREAM,
-                samples: int | None = None, seed: int | None = None) -> bool:
+                samples: int | None = None, seed: int | None = None, checker: str | None = None) -> bool:
     """Whether a stored row is the row this run would write: produced by `checkpoint` (None: a
     planner without one) with the planner settings `settings` on the query stream `stream` (a row
-    without one is of the eval stream), and, where given, with `samples` samples and seed `seed`.
-    A row that predates settings ids matches any settings."""
+    without one is of the eval stream), and, where given, with `samples` samples, seed `seed` and
+    the validity checker `checker`. A row without a settings id (written before they were
+    recorded) matches any settings; a null one (an empty cell of a per-query CSV) matches none."""
     if row.get("checkpoint_id") != checkpoint or (row.get("stream") or DEFAULT_STREAM) != stream:
         return False
-    if "settings_id" in row and row["settings_id"] != settings:
+    if row.get("settings_id", settings) != settings:
         return False
-    return all(want is None or row.get(key) is None or int(row[key]) == want
-               for key, want in (("samples", samples), ("seed", seed)))
+    return all(want is None or row.get(key) is None or row[key] == want
+               for key, want in (("samples", samples), ("seed", seed), ("checker", checker)))
 
 
 class ResultStore:
@@ -75,7 +76,7 @@ class ResultStore:
 
     def has(self, env: str, setting: str, method: str, N: int, query: int, checkpoint: str | None = None,
             settings: str | None = None, stream: str = "eval", samples: int | None = None,
-            seed: int | None = None) -> bool:
+            seed: int | None = None, checker: str | None = None) -> bool:
         """Whether the row exists and `row_matches` the run. A row written before settings were
         recorded matches any settings; it is counted in `unchecked_settings` so that the caller can
         say so."""
@@ -86,7 +87,7 @@ class ResultStore:
             row = json.loads(p.read_text())
         except (json.JSONDecodeError, OSError):
             return False  # unreadable: evaluate again (the rewrite is atomic)
-        if not row_matches(row, checkpoint, settings, stream, samples, seed):
+        if not row_matches(row, checkpoint, settings, stream, samples, seed, checker):
             return False
         if "settings_id" not in row:
             self.unchecked_settings.add(str(p.parent.relative_to(self.root)))
