@@ -699,7 +699,8 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
                                              "tuning (never tune on eval)"),
              reuse: Path = typer.Option(None, "--reuse",
                                         help="a per-query CSV (results/per_query.csv): its rows of the same "
-                                             "model, settings, samples and seed are copied, not recomputed"),
+                                             "model, settings, samples, seed and checker are copied, not "
+                                             "recomputed"),
              executor: str = ExecutorOpt, ray_address: str = RayAddressOpt,
              device: str = DeviceOpt, workdir: Path = WorkdirOpt):
     """Evaluate planners on the first --queries queries of the query set; finished rows are skipped
@@ -736,7 +737,7 @@ def eval_cmd(env: str = typer.Option("all", "--env", help="all | env1,env2"),
         store = wd() / "store-val"
     st = _store(store)
     out = run(spec, st, console=console, executor=_executor(executor, ray_address))
-    if not out["written"] and not out["skipped"] and not out["reused"] and out["notes"]:  # e.g. the one named planner has no model
+    if not (out["written"] or out["skipped"] or out["reused"]) and out["notes"]:  # e.g. the one planner has no model
         more = f" (and {len(out['notes']) - 1} more cells)" if len(out["notes"]) > 1 else ""
         raise UserError(f"nothing to evaluate: {out['notes'][0]}{more}")
     if stream == "eval":  # `table` reads eval-stream stores; a val store is compared with `paired --store`

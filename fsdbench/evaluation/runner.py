@@ -32,8 +32,8 @@ class EvalSpec:
     stream: str = "eval"
     #: method -> planner options (JSON-able) beyond its defaults (`fsdbench tune --guidance`)
     planner_options: dict = field(default_factory=dict)
-    #: a per-query CSV (results/per_query.csv) whose rows of the same model, settings, samples and
-    #: seed are copied into the store instead of evaluated again (extending a released cell)
+    #: a per-query CSV (results/per_query.csv) whose rows of the same model, settings, samples, seed
+    #: and checker are copied into the store instead of evaluated again (extending a released cell)
     reuse: str | None = None
 
 
