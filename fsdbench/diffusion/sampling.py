@@ -15,6 +15,9 @@ def _guide(model, b0, q_s, q_g, N: int, cost: TrajectoryCost, cfg: GuideConfig, 
     this call: it leaves the batch, and the steps cost only the samples still moving
     (docs/decisions.md: guide-active-set)."""
     G = cfg.cost_grid(N)
+    # on an accelerator the batch runs in parallel, and a data-dependent batch would cost a host
+    # sync per step: the batch shrinks on the CPU only (the samples are the same either way)
+    shrink = b0.device.type == "cpu"
     b0 = b0.detach().clone()
     active = torch.arange(b0.shape[0], device=b0.device)
     for _ in range(steps):
@@ -22,10 +25,12 @@ def _guide(model, b0, q_s, q_g, N: int, cost: TrajectoryCost, cfg: GuideConfig, 
             b = b0[active].requires_grad_(True)
             J = cost(model.to_trajectory(b, q_s[active], q_g[active], G)).sum()
             (g,) = torch.autograd.grad(J, b)
-        moving = (g != 0).flatten(1).any(dim=1)  # a NaN gradient keeps its sample, as the whole-batch loop would
-        active, g, b = active[moving], g[moving], b.detach()[moving]
-        if not len(active):
-            break
+        b = b.detach()
+        if shrink:
+            moving = (g != 0).flatten(1).any(dim=1)  # a NaN gradient keeps its sample, as the whole-batch loop would
+            active, g, b = active[moving], g[moving], b[moving]
+            if not len(active):
+                break
         step = model.prior.precondition(-g, wrt="coeffs")
         norm = step.flatten(1).norm(dim=1).clamp_min(1e-12)
         step = step * (cfg.clip / norm).clamp(max=1.0)[:, None, None]
