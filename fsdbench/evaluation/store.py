@@ -75,7 +75,7 @@ class ResultStore:
         return self.root / env / setting / method / f"N{N}" / ROW_NAME.format(query)
 
     def has(self, env: str, setting: str, method: str, N: int, query: int, checkpoint: str | None = None,
-            settings: str | None = None, stream: str = "eval", samples: int | None = None,
+            settings: str | None = None, stream: str = DEFAULT_STREAM, samples: int | None = None,
             seed: int | None = None, checker: str | None = None) -> bool:
         """Whether the row exists and `row_matches` the run. A row written before settings were
         recorded matches any settings; it is counted in `unchecked_settings` so that the caller can
